@@ -1,0 +1,53 @@
+"""Three-vector helpers on plain float tuples.
+
+On this project's control path a 3-vector numpy operation costs 1–4 µs of call overhead, the same
+operation on floats a tenth of that, so the APF law (a few dozen 3-vector operations per hand) is
+written with these.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+Vec3 = tuple[float, float, float]
+ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+def vec(x: Sequence[float]) -> Vec3:
+    return (float(x[0]), float(x[1]), float(x[2]))
+
+
+def add(a: Vec3, b: Vec3) -> Vec3:
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+def sub(a: Vec3, b: Vec3) -> Vec3:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def scale(s: float, a: Vec3) -> Vec3:
+    return (s * a[0], s * a[1], s * a[2])
+
+
+def dot(a: Vec3, b: Vec3) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def cross(a: Vec3, b: Vec3) -> Vec3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def norm(a: Vec3) -> float:
+    return math.hypot(a[0], a[1], a[2])
+
+
+def unit(a: Vec3, eps: float = 1e-12) -> Vec3 | None:
+    """a/|a|, or None when |a| <= eps (the direction is undefined)."""
+    n = math.hypot(a[0], a[1], a[2])
+    return None if n <= eps else (a[0] / n, a[1] / n, a[2] / n)
+
+
+def clamp_norm(a: Vec3, limit: float) -> Vec3:
+    n = norm(a)
+    return a if n <= limit else scale(limit / n, a)

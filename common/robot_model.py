@@ -1,0 +1,158 @@
+"""The UR10 kinematic model (pinocchio) and the Jacobian inversion every command goes through.
+
+Frames: the *cell* frame is robot0's base frame (the URDF root, `base_link`); a robot whose base
+stands elsewhere in the cell is given by its placement `p_cell_base_m`, `yaw_rad`. All outputs are
+in the cell frame. The TCP is the URDF frame `tool0` (the flange). Note that the UR controller's own
+"base" frame is rotated by π about z from `base_link`; only joint positions cross to the robot, so
+no conversion is needed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg import lapack
+
+from common.assets import ur10_urdf_path
+from common.config import ControlConfig
+
+TCP_FRAME = "tool0"
+N_JOINTS = 6
+
+
+@dataclass(frozen=True, slots=True)
+class Kinematics:
+    """TCP kinematics at one joint state, cell frame."""
+
+    q_rad: np.ndarray          # (6,) joint positions
+    dq_rad_s: np.ndarray       # (6,) joint velocities
+    p_cell_tcp: np.ndarray     # (3,) m, TCP position
+    R_cell_tcp: np.ndarray     # (3, 3) TCP orientation
+    J_cell: np.ndarray         # (6, 6) TCP Jacobian, rows [v; ω] in the cell frame at the TCP
+    v_cell_tcp: np.ndarray     # (3,) m/s, TCP linear velocity J[:3] @ dq
+    p_cell_base: np.ndarray    # (3,) m, the robot's base origin
+
+
+@dataclass(frozen=True, slots=True)
+class Solution:
+    """Result of `UR10Model.solve`: the command actually to send, and why it is what it is."""
+
+    dq_rad_s: np.ndarray       # (6,) after damping, singularity slow-down and joint limits
+    cond: float                # condition number of J (σmax/σmin)
+    scale: float               # singularity slow-down factor in [0, 1]
+    limited: bool              # True when a joint limit (position or velocity) changed the command
+
+
+def finite_array(name: str, x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """`x` as a float array of `shape`, or ValueError naming `name` if it is not that or not finite."""
+    a = np.asarray(x, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    # A sum is finite only if every term is (NaN and ±inf propagate); far cheaper than np.isfinite.
+    if not math.isfinite(sum(a.ravel().tolist())):
+        raise ValueError(f"{name}: non-finite value in {a.tolist()}")
+    return a
+
+
+class UR10Model:
+    """Forward kinematics, the TCP Jacobian and DLS inversion for one UR10 in the cell."""
+
+    def __init__(self, p_cell_base_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 yaw_rad: float = 0.0) -> None:
+        self.model = pin.buildModelFromUrdf(str(ur10_urdf_path()))
+        self.data = self.model.createData()
+        self.tcp_id = self.model.getFrameId(TCP_FRAME)
+        self.q_lower_rad = np.array(self.model.lowerPositionLimit, dtype=float)
+        self.q_upper_rad = np.array(self.model.upperPositionLimit, dtype=float)
+        self.dq_limit_rad_s = np.array(self.model.velocityLimit, dtype=float)
+        self.p_cell_base = np.asarray(p_cell_base_m, dtype=float)
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        self.R_cell_base = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        self._q_lo = self.q_lower_rad.tolist()
+        self._q_hi = self.q_upper_rad.tolist()
+        self._dq_urdf = self.dq_limit_rad_s.tolist()
+        self._dq_max_key: tuple[float, ...] | None = None
+        self._dq_max_list: list[float] = []
+        self._identity = yaw_rad == 0.0 and not self.p_cell_base.any()
+        self._R6 = np.zeros((6, 6))
+        self._R6[:3, :3] = self._R6[3:, 3:] = self.R_cell_base
+
+    def kinematics(self, q_rad: np.ndarray, dq_rad_s: np.ndarray) -> Kinematics:
+        q = finite_array("q_rad", q_rad, (N_JOINTS,))
+        dq = finite_array("dq_rad_s", dq_rad_s, (N_JOINTS,))
+        # computeFrameJacobian runs forward kinematics for us; the frame placement needs one more call.
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.tcp_id, pin.LOCAL_WORLD_ALIGNED)
+        oMf = pin.updateFramePlacement(self.model, self.data, self.tcp_id)
+        p, R = oMf.translation, oMf.rotation
+        if not self._identity:
+            p = self.p_cell_base + self.R_cell_base @ p
+            R = self.R_cell_base @ R
+            J = self._R6 @ J
+        else:
+            p, R, J = p.copy(), R.copy(), J.copy()
+        return Kinematics(q, dq, p, R, J, J[:3] @ dq, self.p_cell_base)
+
+    def solve(self, kin: Kinematics, twist_cell: np.ndarray, cfg: ControlConfig) -> Solution:
+        """Joint velocities realising `twist_cell` = [v (m/s); ω (rad/s)] at the TCP.
+
+        Damped least squares, q̇ = Jᵀ(JJᵀ + λ²I)⁻¹ ẋ, written through the SVD J = UΣVᵀ as
+        q̇ = V diag(σ/(σ² + λ²)) Uᵀ ẋ. λ is zero while σmin ≥ dls_sigma_min and grows to
+        dls_lambda_max as σmin → 0 (Nakamura–Hanafusa style), so the output stays bounded through a
+        singularity. The command is further scaled by a factor that falls linearly from 1 at
+        cond_slow to 0 at cond_stop (condition number σmax/σmin of the 6×6 J, linear rows in m,
+        angular in rad), then joint velocity limits (uniform scaling, keeping the direction) and
+        position limits (a joint may not pass its limit, less q_margin_rad, within one dt_s).
+        """
+        U, S, Vt, info = lapack.dgesdd(kin.J_cell)  # numpy's svd costs twice as much on a 6×6
+        if info != 0:
+            raise ValueError(f"SVD of the Jacobian failed (LAPACK info {info})")
+        s_min = S[-1]
+        cond = math.inf if s_min <= 0.0 else float(S[0] / s_min)
+        lam2 = 0.0
+        if s_min < cfg.dls_sigma_min:
+            lam2 = (1.0 - (s_min / cfg.dls_sigma_min) ** 2) * cfg.dls_lambda_max ** 2
+        gain = S / (S * S + lam2) if lam2 > 0.0 else 1.0 / S
+        dq = Vt.T @ (gain * (U.T @ twist_cell))
+        if cond <= cfg.cond_slow:
+            scale = 1.0
+        elif cond >= cfg.cond_stop:
+            scale = 0.0
+        else:
+            scale = (cfg.cond_stop - cond) / (cfg.cond_stop - cfg.cond_slow)
+        dq = dq * scale
+        dq, limited = self.enforce_limits(kin.q_rad, dq, cfg)
+        return Solution(dq, cond, scale, limited)
+
+    def enforce_limits(self, q_rad: np.ndarray, dq_rad_s: np.ndarray,
+                       cfg: ControlConfig) -> tuple[np.ndarray, bool]:
+        """Apply joint velocity limits (uniform scale) then position limits (per-joint clip).
+
+        Plain floats: on six elements this is several times faster than numpy's clip.
+        """
+        dq = dq_rad_s.tolist()
+        q = q_rad.tolist()
+        dq_max = self._dq_max(cfg)
+        ratio = max(abs(v) / m for v, m in zip(dq, dq_max))
+        limited = ratio > 1.0
+        if limited:
+            dq = [v / ratio for v in dq]
+        margin, dt = cfg.q_margin_rad, cfg.dt_s
+        for i in range(N_JOINTS):
+            # A joint already beyond its limit may only move back: its bound on that side is zero.
+            lo = min((self._q_lo[i] + margin - q[i]) / dt, 0.0)
+            hi = max((self._q_hi[i] - margin - q[i]) / dt, 0.0)
+            v = dq[i]
+            if v < lo or v > hi:
+                dq[i] = lo if v < lo else hi
+                limited = True
+        return np.array(dq), limited
+
+    def _dq_max(self, cfg: ControlConfig) -> list[float]:
+        key = cfg.dq_limit_rad_s
+        if self._dq_max_key != key:
+            self._dq_max_key = key
+            self._dq_max_list = [min(a, b) for a, b in zip(key, self._dq_urdf)]
+        return self._dq_max_list

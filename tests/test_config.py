@@ -1,0 +1,43 @@
+"""Config is checked when built; the messages name the field, the value and the range."""
+
+import pytest
+
+from common.config import ControlConfig, from_mapping, load_toml
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("d_at_m", -1.0, "ControlConfig.d_at_m = -1.0: must be in (0, 2] m"),
+    ("theta_obs_deg", 90.0, "ControlConfig.theta_obs_deg = 90.0: must be in (0, 90) deg"),
+    ("tau_per_m", float("nan"), "ControlConfig.tau_per_m = nan: must be in (0, 1000] 1/m"),
+    ("v_tcp_max_m_s", "fast", "ControlConfig.v_tcp_max_m_s = 'fast': must be a number in (0, 2] m/s"),
+    ("dq_limit_rad_s", (1.0,) * 5,
+     "ControlConfig.dq_limit_rad_s = (1.0, 1.0, 1.0, 1.0, 1.0): must be a tuple of 6 numbers"),
+    ("dq_limit_rad_s", (3.0,) * 6, "ControlConfig.dq_limit_rad_s[0] = 3.0: must be in (0, 2.16] rad/s"),
+])
+def test_bad_values_fail_with_a_message_naming_field_value_and_range(field, value, message):
+    with pytest.raises(ValueError) as err:
+        ControlConfig(**{field: value})
+    assert str(err.value).startswith(message)
+
+
+def test_deactivation_must_exceed_activation():
+    with pytest.raises(ValueError) as err:
+        ControlConfig(d_act_m=0.2, d_dct_m=0.2)
+    assert str(err.value) == ("ControlConfig.d_dct_m = 0.2: must be greater than d_act_m = 0.2 m "
+                              "(free-drive hysteresis, dDCT > dACT)")
+
+
+def test_paper_defaults_and_presets():
+    cfg = ControlConfig()
+    assert (cfg.d_at_m, cfg.theta_obs_deg, cfg.d_dct_m, cfg.v_tcp_max_m_s) == (0.2, 45.0, 0.2, 0.2)
+    assert ControlConfig.calibration().d_act_m == 0.05
+    assert ControlConfig.evaluation().d_act_m == 0.10
+
+
+def test_toml_tables_load_and_unknown_keys_are_named(tmp_path):
+    path = tmp_path / "cell.toml"
+    path.write_text("[control]\nd_at_m = 0.3\ndq_limit_rad_s = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]\n")
+    cfg = load_toml(path, ControlConfig, "control")
+    assert cfg.d_at_m == 0.3 and cfg.dq_limit_rad_s == (1.0,) * 6
+    with pytest.raises(ValueError, match="ControlConfig: unknown field 'd_at'"):
+        from_mapping(ControlConfig, {"d_at": 0.3})
