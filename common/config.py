@@ -68,9 +68,9 @@ class ControlConfig:
     k_pc1_m_s: float = 0.2         # kPC1: saturation speed of the tanh law per axis
     k_pc2_per_m: float = 10.0      # kPC2: slope; 1/kPC2 = 10 cm is where the law starts to saturate
     # --- collision avoidance, eqs. (4)–(16); kCAi include krep (eq. 12 note), units m^3/s ---
-    k_ca1_m3_s: float = 0.02       # radial repulsion F_rep1, eq. (4)
-    k_ca2_m3_s: float = 0.02       # rotational, around the TCP velocity, eq. (7)
-    k_ca3_m3_s: float = 0.02       # rotational, around the goal direction, eq. (10)
+    k_ca1_m3_s: float = 0.03       # radial repulsion F_rep1, eq. (4)
+    k_ca2_m3_s: float = 0.06       # rotational, around the TCP velocity, eq. (7)
+    k_ca3_m3_s: float = 0.06       # rotational, around the goal direction, eq. (10)
     k_rep: float = 1.0             # krep = T/m of eq. (12), dimensionless here since kCAi carry the units
     tau_per_m: float = 20.0        # null-space attenuation τ of eqs. (13)/(16), see apf.blend_weight
     v_still_m_s: float = 0.01      # below this TCP speed the type test uses the commanded direction

@@ -21,6 +21,9 @@ from common.config import ControlConfig
 
 TCP_FRAME = "tool0"
 N_JOINTS = 6
+# The guarded part of the arm, as a polyline from the TCP back to the elbow through the wrist
+# joint centres: tool0 → wrist_3 → wrist_2 → wrist_1 → elbow (the forearm is the last segment).
+BODY_JOINTS = ("wrist_3_joint", "wrist_2_joint", "wrist_1_joint", "elbow_joint")
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,6 +37,7 @@ class Kinematics:
     J_cell: np.ndarray         # (6, 6) TCP Jacobian, rows [v; ω] in the cell frame at the TCP
     v_cell_tcp: np.ndarray     # (3,) m/s, TCP linear velocity J[:3] @ dq
     p_cell_base: np.ndarray    # (3,) m, the robot's base origin
+    body_cell: tuple[tuple[float, float, float], ...]   # the guarded polyline, see BODY_JOINTS
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +69,7 @@ class UR10Model:
         self.model = pin.buildModelFromUrdf(str(ur10_urdf_path()))
         self.data = self.model.createData()
         self.tcp_id = self.model.getFrameId(TCP_FRAME)
+        self._body_ids = [self.model.getJointId(n) for n in BODY_JOINTS]
         self.q_lower_rad = np.array(self.model.lowerPositionLimit, dtype=float)
         self.q_upper_rad = np.array(self.model.upperPositionLimit, dtype=float)
         self.dq_limit_rad_s = np.array(self.model.velocityLimit, dtype=float)
@@ -87,13 +92,17 @@ class UR10Model:
         J = pin.computeFrameJacobian(self.model, self.data, q, self.tcp_id, pin.LOCAL_WORLD_ALIGNED)
         oMf = pin.updateFramePlacement(self.model, self.data, self.tcp_id)
         p, R = oMf.translation, oMf.rotation
+        oMi = self.data.oMi
+        body = [p.tolist()] + [oMi[j].translation.tolist() for j in self._body_ids]
         if not self._identity:
             p = self.p_cell_base + self.R_cell_base @ p
             R = self.R_cell_base @ R
             J = self._R6 @ J
+            body = [(self.p_cell_base + self.R_cell_base @ np.array(b)).tolist() for b in body]
         else:
             p, R, J = p.copy(), R.copy(), J.copy()
-        return Kinematics(q, dq, p, R, J, J[:3] @ dq, self.p_cell_base)
+        return Kinematics(q, dq, p, R, J, J[:3] @ dq, self.p_cell_base,
+                          tuple((b[0], b[1], b[2]) for b in body))
 
     def solve(self, kin: Kinematics, twist_cell: np.ndarray, cfg: ControlConfig) -> Solution:
         """Joint velocities realising `twist_cell` = [v (m/s); ω (rad/s)] at the TCP.
@@ -156,3 +165,30 @@ class UR10Model:
             self._dq_max_key = key
             self._dq_max_list = [min(a, b) for a, b in zip(key, self._dq_urdf)]
         return self._dq_max_list
+
+
+# An elbow-up configuration with the tool pointing down in front of the robot (+y): the seed for
+# inverse kinematics, so every task starts in the same branch of the UR10's eight IK solutions.
+Q_SEED_RAD = np.array([1.57, -1.2, 1.5, -1.87, -1.57, 0.0])
+R_TOOL_DOWN = np.diag([1.0, -1.0, -1.0])   # tool z along cell −z
+
+
+def inverse_kinematics(model: UR10Model, p_cell_tcp: np.ndarray,
+                       R_cell_tcp: np.ndarray = R_TOOL_DOWN,
+                       q_seed_rad: np.ndarray = Q_SEED_RAD, tol_m: float = 1e-6,
+                       max_iter: int = 200) -> np.ndarray:
+    """Joint positions placing the TCP at a pose (for start poses; not used on the control path).
+
+    Gauss–Newton on the 6-D pose error from the seed; ValueError when it does not converge,
+    i.e. the pose is out of reach from this branch.
+    """
+    target = finite_array("p_cell_tcp", p_cell_tcp, (3,))
+    q = np.array(q_seed_rad, dtype=float)
+    zero = np.zeros(N_JOINTS)
+    for _ in range(max_iter):
+        kin = model.kinematics(q, zero)
+        err = np.r_[target - kin.p_cell_tcp, pin.log3(R_cell_tcp @ kin.R_cell_tcp.T)]
+        if float(np.linalg.norm(err)) < tol_m:
+            return q
+        q = q + np.linalg.lstsq(kin.J_cell, err, rcond=None)[0]
+    raise ValueError(f"inverse_kinematics: no solution near the seed for p = {target.tolist()} m")

@@ -120,10 +120,15 @@ def rotational_direction(a: Vec3, n_ro: Vec3, p_tcp_to_base: Vec3) -> Vec3:
     return n_b if dot(n_b, p_tcp_to_base) > 0.0 else scale(-1.0, n_b)
 
 
-def repulsion(p_tcp: Vec3, v_heading: Vec3, p_goal: Vec3, p_base: Vec3, obstacle: Obstacle,
-              cfg: ControlConfig) -> Repulsion:
-    """The repulsive terms of one obstacle: eqs. (4)–(11) for type 1, eq. (14) for type 2."""
-    x_ro = sub(obstacle.p_cell_m, p_tcp)
+def repulsion(x_r: Vec3, v_heading: Vec3, p_goal: Vec3, p_base: Vec3, obstacle: Obstacle,
+              cfg: ControlConfig, p_tcp: Vec3 | None = None) -> Repulsion:
+    """The repulsive terms of one obstacle: eqs. (4)–(11) for type 1, eq. (14) for type 2.
+
+    `x_r` is the robot point nearest the obstacle (the TCP in the paper; see `core` for the
+    guarded wrist), `p_tcp` the TCP, from which nRG of eq. (8) is taken (default `x_r`).
+    """
+    p_tcp = x_r if p_tcp is None else p_tcp
+    x_ro = sub(obstacle.p_cell_m, x_r)
     d = norm(x_ro)
     n_ro = unit(x_ro) or (0.0, 0.0, 1.0)   # at the obstacle itself any direction is as good
     kind = classify(v_heading, x_ro, cfg)
@@ -131,7 +136,7 @@ def repulsion(p_tcp: Vec3, v_heading: Vec3, p_goal: Vec3, p_base: Vec3, obstacle
     if kind is ObstacleType.NOT_IMMINENT:
         return Repulsion(obstacle.id, kind, d, r1, ZERO, ZERO)
     inv_d2 = 1.0 / max(d, _D_FLOOR_M) ** 2
-    to_base = sub(p_base, p_tcp)
+    to_base = sub(p_base, x_r)
     a1 = cross(v_heading, n_ro)                                        # eq. (5)
     r2 = scale(cfg.k_ca2_m3_s * inv_d2, rotational_direction(a1, n_ro, to_base))   # eqs. (6)–(7)
     n_rg = unit(sub(p_goal, p_tcp)) or ZERO

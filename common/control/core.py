@@ -18,7 +18,7 @@ from common.config import ControlConfig
 from common.control import apf
 from common.control.apf import Obstacle, ObstacleType, Repulsion
 from common.control.tree import Mode, TreeInput, build_tree
-from common.control.vec3 import ZERO, Vec3, add, clamp_norm, norm, sub, vec
+from common.control.vec3 import ZERO, Vec3, add, clamp_norm, closest_on_polyline, norm, sub, vec
 from common.robot_model import Kinematics, UR10Model, finite_array
 
 
@@ -61,14 +61,23 @@ class Command:
     limited: bool = False
 
 
-def nearest(p_tcp: Vec3, obstacles: Sequence[Obstacle]) -> tuple[Obstacle | None, float]:
-    best, d_best = None, math.inf
+def nearest(body: Sequence[Vec3], obstacles: Sequence[Obstacle]
+            ) -> tuple[Obstacle | None, float, Vec3]:
+    """The obstacle nearest the guarded polyline, its distance dRO and the robot point xR.
+
+    The paper measures dRO from the TCP. With the tool held, a hand level with or above the
+    flange reaches the wrist links first (MuJoCo's ground truth shows contacts at dRO ≈ 12 cm
+    when only the TCP is guarded), so xR is the nearest point of the polyline tool0 → wrist
+    joints → elbow (`Kinematics.body_cell`, TCP first). Where the TCP is nearest this is the
+    paper's dRO exactly. A TCP translation moves the wrist points with it, so the law still acts
+    through the TCP velocity.
+    """
+    best, d_best, x_best = None, math.inf, body[0]
     for ob in obstacles:
-        p = ob.p_cell_m
-        d = math.hypot(p[0] - p_tcp[0], p[1] - p_tcp[1], p[2] - p_tcp[2])
+        x, d = closest_on_polyline(body, ob.p_cell_m)
         if d < d_best:
-            best, d_best = ob, d
-    return best, d_best
+            best, d_best, x_best = ob, d, x
+    return best, d_best, x_best
 
 
 class Supervisor:
@@ -84,7 +93,7 @@ class Supervisor:
              fault: str | None = None) -> Decision:
         """Mode from the nearest obstacle; `fault` (stale/invalid inputs) forces protective stop."""
         p_tcp = vec(kin.p_cell_tcp)
-        ob, d = nearest(p_tcp, obstacles)
+        ob, d, x_r = nearest(kin.body_cell, obstacles)
         x = self._input
         x.fault, x.d_ro_m = fault, d
         x.freedrive_latched = self.mode is Mode.FREEDRIVE
@@ -93,7 +102,7 @@ class Supervisor:
             v_pc = apf.position_velocity(p_tcp, goal.p_cell_m, goal.v_cell_m_s, self.cfg) \
                 if goal is not None else ZERO
             x.angle_rad = apf.obstacle_angle_rad(apf.heading(vec(kin.v_cell_tcp), v_pc, self.cfg),
-                                                 sub(ob.p_cell_m, p_tcp))
+                                                 sub(ob.p_cell_m, x_r))
         mode = self.tree.tick(x)
         assert mode is not None  # the last branch always answers
         if mode is Mode.PROTECTIVE_STOP:
@@ -130,15 +139,19 @@ class Controller:
         if self._R_hold is None:
             self._R_hold = kin.R_cell_tcp.copy()
         p_tcp, v_tcp = vec(kin.p_cell_tcp), vec(kin.v_cell_tcp)
-        _, d_min = nearest(p_tcp, obstacles)
+        body = kin.body_cell
+        _, d_min, _ = nearest(body, obstacles)
         if (decision.mode in (Mode.FREEDRIVE, Mode.PROTECTIVE_STOP) or goal is None
                 or d_min < cfg.d_act_m):
             return Command(np.zeros(6), decision.mode, ZERO, ZERO, 0.0, ())
         v_pc = apf.position_velocity(p_tcp, goal.p_cell_m, goal.v_cell_m_s, cfg)
-        repulsions = tuple(
-            apf.repulsion(p_tcp, apf.heading(v_tcp, v_pc, cfg), goal.p_cell_m, vec(kin.p_cell_base),
-                          ob, cfg)
-            for ob in obstacles if _within(ob.p_cell_m, p_tcp, cfg.d_at_m))
+        heading = apf.heading(v_tcp, v_pc, cfg)
+        p_base = vec(kin.p_cell_base)
+        repulsions = []
+        for ob in obstacles:
+            x_r, d = closest_on_polyline(body, ob.p_cell_m)
+            if d < cfg.d_at_m:
+                repulsions.append(apf.repulsion(x_r, heading, goal.p_cell_m, p_base, ob, cfg, p_tcp))
         if repulsions:
             f_rep = ZERO
             for r in repulsions:
@@ -154,12 +167,8 @@ class Controller:
         twist = np.array((v[0], v[1], v[2], omega[0], omega[1], omega[2]))
         sol = self.model.solve(kin, twist, cfg)
         mode = decision.mode
-        return Command(sol.dq_rad_s, mode, v, f_rep, w, repulsions, sol.cond, sol.scale,
+        return Command(sol.dq_rad_s, mode, v, f_rep, w, tuple(repulsions), sol.cond, sol.scale,
                        sol.limited)
-
-
-def _within(p: Vec3, p_tcp: Vec3, radius: float) -> bool:
-    return math.hypot(p[0] - p_tcp[0], p[1] - p_tcp[1], p[2] - p_tcp[2]) < radius
 
 
 class ControlCore:

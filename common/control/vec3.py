@@ -51,3 +51,18 @@ def unit(a: Vec3, eps: float = 1e-12) -> Vec3 | None:
 def clamp_norm(a: Vec3, limit: float) -> Vec3:
     n = norm(a)
     return a if n <= limit else scale(limit / n, a)
+
+
+def closest_on_polyline(points: Sequence[Vec3], p: Vec3) -> tuple[Vec3, float]:
+    """The point of the polyline through `points` nearest to `p`, and its distance to `p`."""
+    best, d2_best = points[0], math.inf
+    for a, b in zip(points, points[1:]):
+        ab = (b[0] - a[0], b[1] - a[1], b[2] - a[2])
+        ap = (p[0] - a[0], p[1] - a[1], p[2] - a[2])
+        L2 = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
+        s = 0.0 if L2 <= 0.0 else min(1.0, max(0.0, (ap[0] * ab[0] + ap[1] * ab[1] + ap[2] * ab[2]) / L2))
+        c = (a[0] + s * ab[0], a[1] + s * ab[1], a[2] + s * ab[2])
+        d2 = (p[0] - c[0]) ** 2 + (p[1] - c[1]) ** 2 + (p[2] - c[2]) ** 2
+        if d2 < d2_best:
+            best, d2_best = c, d2
+    return best, math.sqrt(d2_best)

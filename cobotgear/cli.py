@@ -1,0 +1,71 @@
+"""`cobotgear` command line: argument parsing only; each subcommand calls a `main`-style function."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from cobotgear.experiments import NAMES, run_experiments
+
+    names = list(NAMES) if args.name == "all" else [args.name]
+    report = run_experiments(names, Path(args.out), progress=not args.no_progress)
+    for name, runs in report["experiments"].items():
+        print(f"\n{name}:")
+        for m in runs:
+            md = m["min_hand_robot_distance_m"]
+            print(f"  {m['name']:<22} collisions {m['collisions']}  "
+                  f"min distance {'-' if md is None else f'{md:.3f} m':>8}  "
+                  f"path {m['path_length_m']:.3f} m  duration {m['task_duration_s']:.2f} s  "
+                  f"goals {m['goals_reached']}/{m['goals_total']}")
+    print(f"\nfigures: {', '.join(report['figures'].values())}")
+    print(f"metrics: {Path(args.out) / 'metrics.json'}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from cobotgear import bench
+
+    figures = bench.run(args.what)
+    print(json.dumps(figures, indent=2) if args.json else bench.format_table(figures))
+    return 0
+
+
+def _tree(args: argparse.Namespace) -> int:
+    from common.config import ControlConfig
+    from common.control.tree import build_tree
+
+    print(build_tree(ControlConfig()).render())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cobotgear", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("experiment", help="reproduce the paper's experiments lock-step in MuJoCo")
+    e.add_argument("name", choices=["theta", "dat", "triangle", "pickplace", "all"])
+    e.add_argument("--out", default="out/experiments", help="directory for PNGs and metrics.json")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    e.set_defaults(func=_experiment)
+
+    b = sub.add_parser("bench", help="print performance figures")
+    b.add_argument("what", choices=["core"])
+    b.add_argument("--json", action="store_true", help="the same figures as JSON")
+    b.set_defaults(func=_bench)
+
+    t = sub.add_parser("tree", help="print the behaviour tree with the default thresholds")
+    t.set_defaults(func=_tree)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

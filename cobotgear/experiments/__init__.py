@@ -1,0 +1,48 @@
+"""The paper's experiments, reproduced lock-step: `run_experiments(["theta", ...], out_dir)`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from tqdm import tqdm
+
+from cobotgear.experiments import plots
+from cobotgear.experiments.runner import RunResult, run
+from cobotgear.experiments.scenarios import EXPERIMENTS, Scenario
+
+NAMES = tuple(EXPERIMENTS)
+
+
+def _plot(name: str, runs: list[RunResult], out: Path) -> Path:
+    path = out / f"{name}.png"
+    if name == "theta":
+        plots.xy_paths(runs, "theta_obs_deg", "Experiment 1: TCP path vs θOBS (dAT 0.2 m)", path)
+    elif name == "dat":
+        plots.xy_paths(runs, "d_at_m", "Experiment 2: TCP path vs dAT (θOBS 45°)", path)
+    elif name == "triangle":
+        plots.triangle(runs, path)
+    else:
+        plots.tcp_vs_time(runs, path)
+    return path
+
+
+def run_experiments(names: list[str], out: Path, progress: bool = True) -> dict:
+    """Run the named experiments, write `<name>.png` and `metrics.json` into `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    plan: dict[str, list[Scenario]] = {n: EXPERIMENTS[n]() for n in names}
+    total = sum(int(round(s.max_duration_s / s.control.dt_s)) for ss in plan.values() for s in ss)
+    report: dict = {"experiments": {}, "figures": {}}
+    with tqdm(total=total, unit="step", disable=not progress, smoothing=0.1,
+              desc="lock-step", mininterval=0.5) as bar:
+        for name, scenarios in plan.items():
+            runs = []
+            for scn in scenarios:
+                budget = int(round(scn.max_duration_s / scn.control.dt_s))
+                before = bar.n
+                runs.append(run(scn, on_progress=bar.update))
+                bar.update(budget - (bar.n - before))   # a run that finishes early
+            report["experiments"][name] = [r.metrics for r in runs]
+            report["figures"][name] = str(_plot(name, runs, out))
+    (out / "metrics.json").write_text(json.dumps(report, indent=2))
+    return report

@@ -1,0 +1,120 @@
+"""PNG figures in the manner of the paper's Figs. 5–8 and 10 (matplotlib, no display)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cobotgear.experiments.runner import RunResult  # noqa: E402
+
+AVOID_COLOUR, FREEDRIVE_COLOUR = "#f5a623", "#4a90e2"
+
+
+def _intervals(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
+    out, start = [], None
+    for ti, m in zip(t, mask):
+        if m and start is None:
+            start = ti
+        elif not m and start is not None:
+            out.append((start, ti))
+            start = None
+    if start is not None:
+        out.append((start, t[-1]))
+    return out
+
+
+def _hand_marker(ax, run: RunResult, d_at: float) -> None:
+    hands = [p for p in run.trace.p_hand if p is not None]
+    if hands:
+        x, y, _ = hands[len(hands) // 2]
+        ax.add_patch(plt.Circle((x, y), 0.04, color="k", alpha=0.6, label="hand"))
+        ax.add_patch(plt.Circle((x, y), d_at, fill=False, ls=":", color="k", lw=0.8))
+
+
+def xy_paths(runs: list[RunResult], label_key: str, title: str, path: Path) -> None:
+    """Figs. 5–6: TCP paths in the XY plane, one line per parameter value."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for r in runs:
+        p = r.trace.arrays()["p_tcp"]
+        value = r.metrics.get(label_key)
+        label = "no hand" if value == "none" else f"{label_key} = {value}"
+        ax.plot(p[:, 0], p[:, 1], lw=1.6 if value != "none" else 1.0,
+                ls="--" if value == "none" else "-", label=label)
+    with_hand = [r for r in runs if any(h is not None for h in r.trace.p_hand)]
+    if with_hand:
+        _hand_marker(ax, with_hand[0], with_hand[0].scenario.control.d_at_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def triangle(runs: list[RunResult], path: Path) -> None:
+    """Figs. 7–8: paths with and without the hand, the avoidance interval marked."""
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.8))
+    for r in runs:
+        a = r.trace.arrays()
+        p = a["p_tcp"]
+        hand = r.scenario.hand is not None
+        ax.plot(p[:, 0], p[:, 1], color="tab:green" if hand else "tab:orange",
+                label="with hand" if hand else "without hand", lw=1.4)
+        if hand:
+            avoid = np.isin(a["mode"], ["avoid", "avoid_imminent"])
+            ax.scatter(p[avoid, 0], p[avoid, 1], s=4, color="tab:blue", label="avoiding (D–E)",
+                       zorder=3)
+            hp = np.array([h for h in r.trace.p_hand if h is not None])
+            ax.plot(hp[:, 0], hp[:, 1], color="k", lw=0.6, alpha=0.5, label="hand path")
+            ax2.plot(a["t_s"], a["d_ro_m"], color="k", lw=1, label="d_RO (TCP–hand)")
+            ax2.plot(a["t_s"], a["gt_distance_m"], color="tab:red", lw=1,
+                     label="ground truth (surfaces)")
+            for t0, t1 in _intervals(a["t_s"], avoid):
+                ax2.axvspan(t0, t1, color="tab:blue", alpha=0.2)
+            ax2.axhline(r.scenario.control.d_at_m, ls=":", color="k", lw=0.8)
+            ax2.set_ylim(0, 1.0)
+    from cobotgear.experiments.scenarios import TRI_A, TRI_B, TRI_C
+    for name, p in (("A", TRI_A), ("B", TRI_B), ("C", TRI_C)):
+        ax.annotate(name, p[:2], fontsize=12, weight="bold")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("Triangle A→B→C→A, TCP in the XY plane")
+    ax.legend(fontsize=8)
+    ax2.set_xlabel("t (s)")
+    ax2.set_ylabel("distance (m)")
+    ax2.set_title("Hand distance; shaded: avoidance active (d_RO < dAT)")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def tcp_vs_time(runs: list[RunResult], path: Path) -> None:
+    """Fig. 10: TCP coordinates vs time without (top) and with (bottom) the human."""
+    fig, axes = plt.subplots(len(runs), 1, figsize=(10, 3.2 * len(runs)), sharex=True)
+    for ax, r in zip(np.atleast_1d(axes), runs):
+        a = r.trace.arrays()
+        for i, axis in enumerate("xyz"):
+            ax.plot(a["t_s"], a["p_tcp"][:, i], label=axis, lw=1.2)
+        avoid = np.isin(a["mode"], ["avoid", "avoid_imminent"])
+        for t0, t1 in _intervals(a["t_s"], avoid):
+            ax.axvspan(t0, t1, color=AVOID_COLOUR, alpha=0.35)
+        for t0, t1 in _intervals(a["t_s"], a["mode"] == "freedrive"):
+            ax.axvspan(t0, t1, color=FREEDRIVE_COLOUR, alpha=0.35)
+        ax.set_ylabel("TCP (m)")
+        m = r.metrics
+        ax.set_title(f"{r.scenario.name}: task {m['task_duration_s']:.1f} s, "
+                     f"orange = avoidance, blue = free-drive")
+        ax.legend(loc="upper right", fontsize=8)
+    np.atleast_1d(axes)[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

@@ -1,0 +1,525 @@
+"""The MuJoCo cell: UR10 arms under a joint-velocity servo, and the hands as kinematic spheres.
+
+Frames and units. The cell frame is robot0's URDF `world`/`base_link` frame when robot0 is placed
+at the origin with zero yaw; every robot's URDF root sits at its `RobotPlacement`. Positions are in
+metres, angles in radians, joint velocities in rad/s, times in seconds.
+
+What is modelled, and why:
+- Kinematics are the URDF's, exactly (joint order, zero pose, `tool0`), so pinocchio on the same
+  URDF and this simulator agree on every frame.
+- Gravity acts and every robot body is gravity-compensated (`gravcomp = 1`), as the UR controller
+  compensates gravity in servo and in free-drive alike.
+- One velocity actuator per joint: torque = kv·(dq_cmd − dq), dq_cmd clamped to the URDF velocity
+  limit. The `implicitfast` integrator treats kv and the joint damping implicitly, so a stiff gain
+  on a light joint is stable. The torque is deliberately *not* clamped to the URDF effort limit
+  (which MuJoCo's URDF parser would apply as a joint actuator-force range): MuJoCo drops a saturated
+  actuator from the implicit derivative, so a clamped servo integrates explicitly and overshoots
+  wherever timestep·kv exceeds the joint's inertia (and chatters in a two-step limit cycle beyond
+  twice it). The shoulder pan's inertia spans 0.9–11.5 kg·m² over the workspace, so a pan gain safe
+  folded would take 30–60 ms to track a step stretched out. The servo is thus ideal within its
+  velocity range.
+- A reflected rotor inertia (armature) per joint, which the URDF omits; the real arm has one behind
+  every harmonic drive, and it is what makes free-drive feel heavy rather than featherweight.
+- Link collision geometry is the URDF's collision STL; MuJoCo collides a mesh as its convex hull, so
+  contacts and ground-truth distances are to each link's convex hull. Link geoms collide only with
+  hands: never with each other, another robot or the floor; hands never collide with each other.
+- The hand–link contact is soft (a hand is flesh, and the mocap sphere that stands for it is
+  kinematic: it would otherwise shove even a stiffly servoed arm aside with unlimited force).
+
+Ground truth is computed on demand for the current state, by one MuJoCo `geomdist` sensor per
+(hand, link): the exact signed sphere-to-hull distance (GJK/EPA, as `mj_geomDistance`), evaluated in
+C with the horizon as cutoff. The sensors are disabled during physics steps, so they cost nothing
+there. (MuJoCo's own contact pass with the hands' margin widened to the horizon is no faster, and
+in 4.0.1 it returns wrong distances, even positive ones, once a sphere's centre is inside a hull.)
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import re
+import time
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from common.assets import package_share_dir, ur10_urdf_path
+from common.config import check_range, check_vector
+from common.robot_model import finite_array
+
+N_JOINTS = 6
+
+# A parked (untracked) hand sits this far below the cell: beyond any allowed distance horizon, so
+# the broad phase never pairs it with a link and its ground-truth distance is the horizon.
+_P_CELL_PARK_M = (0.0, 0.0, -100.0)
+_MAX_HORIZON_M = 10.0
+_MAX_HANDS = 16
+
+# contype/conaffinity bits: a pair collides iff
+# (contype1 & conaffinity2) | (contype2 & conaffinity1).
+# Links carry the bit as contype only, hands as conaffinity only: link–hand pairs collide, link–link
+# and hand–hand pairs never do. The floor carries neither.
+_LINK_BIT = 1 << 1
+
+
+# --------------------------------------------------------------------------------------- config
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """How the cell is simulated. Per-joint tuples are in URDF joint order (shoulder_pan first)."""
+
+    timestep_s: float = 0.002
+    """Physics step; the control loop runs at 500 Hz, one command per step."""
+    hand_radius_m: float = 0.04
+    """Hands are spheres of this radius."""
+    distance_horizon_m: float = 1.0
+    """Ground-truth distances beyond this are reported as exactly this value."""
+    kv_nms_per_rad: tuple[float, ...] = (2500.0, 2500.0, 1500.0, 100.0, 100.0, 100.0)
+    """Velocity-servo gain, N·m per rad/s. Chosen so a 0.5 rad/s step on any one joint reaches 90 %
+    within 14 ms without overshoot in every pose tested (tests/test_sim_world.py): about the joint's
+    largest inertia (workspace maximum + armature) over 5 ms, more on the elbow, which the shoulder
+    lift otherwise drags along."""
+    freedrive_damping_nms_per_rad: tuple[float, ...] = (20.0, 20.0, 10.0, 2.0, 2.0, 2.0)
+    """Joint viscous damping felt in free-drive, N·m per rad/s; in servo mode the URDF's (zero)."""
+    armature_kgm2: tuple[float, ...] = (0.1, 0.1, 0.1, 0.1, 0.1, 0.1)
+    """Reflected rotor inertia per joint, kg·m², which the URDF omits; MuJoCo Menagerie's UR10e
+    uses the same 0.1. It changes dynamics only, never kinematics."""
+    hand_contact_timeconst_s: float = 0.05
+    """Time constant of the soft hand–link contact (MuJoCo solref[0], critically damped)."""
+    hand_contact_solimp: tuple[float, float, float] = (0.1, 0.5, 0.05)
+    """MuJoCo solimp (d_min, d_max, width in m) of the hand–link contact. A low impedance bounds the
+    force of a penetrating hand, so a servoed arm resists it while a free-driven one yields: a hand
+    swept at 0.5 m/s through the wrist turns the joints by 0.42 rad in free-drive (sinking 5 cm in
+    on the way) and 0.06 rad under servo. With MuJoCo's stiff default contact (0.02 s, (0.9, 0.95,
+    0.001)) both turn 0.47 rad: a kinematic hand shoves even a stiff servo aside."""
+
+    def __post_init__(self) -> None:
+        check_range(self, "timestep_s", 0.0, 0.01, "s", lo_open=True)
+        check_range(self, "hand_radius_m", 0.0, 0.5, "m", lo_open=True)
+        check_range(self, "distance_horizon_m", 0.0, _MAX_HORIZON_M, "m", lo_open=True)
+        check_vector(self, "kv_nms_per_rad", N_JOINTS, 0.0, 1e5, "N m s/rad", lo_open=True)
+        check_vector(self, "freedrive_damping_nms_per_rad", N_JOINTS, 0.0, 1e4, "N m s/rad")
+        check_vector(self, "armature_kgm2", N_JOINTS, 0.0, 100.0, "kg m^2")
+        check_range(self, "hand_contact_timeconst_s", 0.0, 10.0, "s", lo_open=True)
+        # d_min and d_max are impedances in (0, 1); the width is in m, and 1 m is far beyond a hand
+        check_vector(self, "hand_contact_solimp", 3, 0.0, 0.9999, lo_open=True)
+
+
+_ROBOT_NAME = re.compile(r"[a-z][a-z0-9_]*")
+
+
+@dataclass(frozen=True)
+class RobotPlacement:
+    """Where one robot's URDF root (`world` = `base_link`) sits in the cell frame."""
+
+    name: str
+    """Lower-case identifier, e.g. "robot0"; also the prefix of its MuJoCo names ("robot0/...")."""
+    p_cell_base_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    """Rotation of the base about the cell z axis."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not _ROBOT_NAME.fullmatch(self.name):
+            raise ValueError(f"RobotPlacement.name = {self.name!r}: must match [a-z][a-z0-9_]*")
+        check_vector(self, "p_cell_base_m", 3, -100.0, 100.0, "m")
+        check_range(self, "yaw_rad", -2 * math.pi, 2 * math.pi, "rad")
+
+
+# --------------------------------------------------------------------------------------- output
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A hand sphere penetrating a link's collision hull."""
+
+    hand: int
+    robot: str
+    link: str
+    depth_m: float
+    """Penetration depth, > 0."""
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Exact hand–robot geometry at time `t_s`, for scoring an experiment (never for control)."""
+
+    t_s: float
+    min_distance_m: np.ndarray
+    """(n_hands,) per hand, min over every robot's links of the signed distance from the hand
+    sphere's surface to the link's collision hull (negative = penetration), capped at the
+    horizon."""
+    nearest: tuple[tuple[str, str], ...]
+    """Per hand, (robot, link) of that minimum; ("", "") when nothing is within the horizon."""
+    contacts: tuple[Contact, ...]
+    """Every penetrating (hand, link) pair."""
+
+
+# ----------------------------------------------------------------------------------- the URDF
+
+
+@dataclass(frozen=True)
+class _Ur10Description:
+    urdf_text: str
+    """The URDF with `package://` mesh URIs made absolute, so MuJoCo can load it."""
+    joint_names: tuple[str, ...]
+    dq_max_rad_s: tuple[float, ...]
+    """URDF velocity limit per joint, in `joint_names` order."""
+
+
+@functools.cache
+def _ur10_description() -> _Ur10Description:
+    text = ur10_urdf_path().read_text()
+    text = text.replace("package://", str(package_share_dir()).rstrip("/") + "/")
+    # The URDF joint order is the document order of its movable joints; pinocchio and MuJoCo's
+    # URDF parser both keep it for this serial chain (a test checks the two agree).
+    root = ET.fromstring(text)
+    movable = [j for j in root.iter("joint") if j.get("type") in ("revolute", "continuous")]
+    names = tuple(str(j.get("name")) for j in movable)
+    if len(names) != N_JOINTS:
+        raise RuntimeError(f"{ur10_urdf_path()}: expected {N_JOINTS} movable joints, found {names}")
+    limits = [j.find("limit") for j in movable]
+    dq_max = tuple(float(lim.get("velocity", "nan")) if lim is not None else math.nan
+                   for lim in limits)
+    if not all(math.isfinite(v) and v > 0.0 for v in dq_max):
+        raise RuntimeError(f"{ur10_urdf_path()}: joint velocity limits {dq_max} are not all > 0")
+    return _Ur10Description(text, names, dq_max)
+
+
+def _robot_spec(cfg: SimConfig) -> mujoco.MjSpec:
+    """One UR10 as a MuJoCo spec: collision meshes only, gravity-compensated, a `tool0` site."""
+    desc = _ur10_description()
+    spec = mujoco.MjSpec.from_string(desc.urdf_text)  # drops the URDF's visual (.dae) geoms
+    for body in spec.bodies:
+        body.gravcomp = 1.0
+        for geom in list(body.geoms):
+            if body.name == "ee_link":
+                # The URDF's 1 cm placeholder box inside the flange, not part of the arm's shape.
+                spec.delete(geom)
+                continue
+            geom.name = body.name  # the link name, which ground truth reports
+            geom.contype = _LINK_BIT
+            geom.conaffinity = 0
+    tool0 = spec.body("tool0")
+    if tool0 is None:
+        raise RuntimeError(f"{ur10_urdf_path()}: no link `tool0`")
+    tool0.add_site(name="tool0", size=[0.01, 0.0, 0.0])
+    for i, name in enumerate(desc.joint_names):
+        joint = spec.joint(name)
+        joint.armature = cfg.armature_kgm2[i]
+        # The parser turns the URDF effort limit into this clamp; the module docstring says why
+        # the servo goes without it.
+        joint.actfrclimited = mujoco.mjtLimited.mjLIMITED_FALSE
+    return spec
+
+
+# ------------------------------------------------------------------------------------- the cell
+
+
+@dataclass(frozen=True)
+class _RobotIndex:
+    qpos: slice
+    dof: slice
+    act: slice
+    site: int
+    dq_max_rad_s: np.ndarray
+    q_range_rad: np.ndarray  # (6, 2)
+
+
+class CellSim:
+    """A deterministic lock-step simulation of the cell: robots under velocity servo, mocap hands.
+
+    Inputs (`command_velocity`, `set_freedrive`, `place_hand`) take effect at the next `step()`;
+    reads (`q`, `p_cell_tcp`, `ground_truth`) always describe the current state. Every input is
+    checked first and a bad one raises ValueError without changing anything.
+    """
+
+    def __init__(self, cfg: SimConfig,
+                 robots: Sequence[RobotPlacement] = (RobotPlacement("robot0"),),
+                 n_hands: int = 1) -> None:
+        robots = tuple(robots)
+        if not robots or not all(isinstance(r, RobotPlacement) for r in robots):
+            raise ValueError(f"CellSim robots = {robots!r}: must be one or more RobotPlacement")
+        names = [r.name for r in robots]
+        if len(set(names)) != len(names):
+            raise ValueError(f"CellSim robots names = {names}: must be unique")
+        if not isinstance(n_hands, int) or isinstance(n_hands, bool) \
+                or not 0 <= n_hands <= _MAX_HANDS:
+            raise ValueError(f"CellSim n_hands = {n_hands!r}: must be an int in [0, {_MAX_HANDS}]")
+        self.cfg = cfg
+        self.robots: tuple[str, ...] = tuple(names)
+        self.n_hands = n_hands
+        desc = _ur10_description()
+        self.joint_names: tuple[str, ...] = desc.joint_names
+
+        spec = mujoco.MjSpec()
+        spec.modelname = "cell"
+        spec.compiler.fusestatic = True  # fixed URDF links merge into their parents: fewer bodies
+        spec.option.timestep = cfg.timestep_s
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        spec.option.gravity = [0.0, 0.0, -9.81]
+        spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE,
+                                size=[3.0, 3.0, 0.05], contype=0, conaffinity=0)
+        links: list[tuple[str, str]] = []  # (robot, link) of every link geom
+        for r in robots:
+            robot = _robot_spec(cfg)
+            links += [(r.name, b.name) for b in robot.bodies if len(b.geoms) > 0]
+            half_yaw = r.yaw_rad / 2
+            quat = [math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)]  # yaw about cell z
+            frame = spec.worldbody.add_frame(pos=list(r.p_cell_base_m), quat=quat)
+            spec.attach(robot, prefix=f"{r.name}/", frame=frame)
+            for i, jn in enumerate(desc.joint_names):
+                act = spec.add_actuator(name=f"{r.name}/{jn}", target=f"{r.name}/{jn}",
+                                        trntype=mujoco.mjtTrn.mjTRN_JOINT)
+                act.set_to_velocity(kv=cfg.kv_nms_per_rad[i])
+                act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+                act.ctrlrange = [-desc.dq_max_rad_s[i], desc.dq_max_rad_s[i]]
+                act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        for h in range(n_hands):
+            body = spec.worldbody.add_body(name=f"hand{h}", mocap=True, pos=list(_P_CELL_PARK_M))
+            body.add_geom(name=f"hand{h}", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                          size=[cfg.hand_radius_m, 0.0, 0.0], contype=0, conaffinity=_LINK_BIT,
+                          solref=[cfg.hand_contact_timeconst_s, 1.0],
+                          solimp=[*cfg.hand_contact_solimp, 0.5, 2.0], rgba=[0.9, 0.6, 0.4, 1.0],
+                          priority=1)  # its contact parameters win over the link's, unmixed
+            # Sensor order is hand-major: hand h's distances are sensordata[h·L:(h+1)·L].
+            for robot_name, link in links:
+                spec.add_sensor(name=f"hand{h}-{robot_name}/{link}",
+                                type=mujoco.mjtSensor.mjSENS_GEOMDIST,
+                                objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=f"{robot_name}/{link}",
+                                reftype=mujoco.mjtObj.mjOBJ_GEOM, refname=f"hand{h}",
+                                cutoff=cfg.distance_horizon_m)
+        # Ground-truth sensors run only when ground_truth() asks (see there).
+        spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+        self.spec = spec
+        self.model: mujoco.MjModel = spec.compile()
+        self.data: mujoco.MjData = mujoco.MjData(self.model)
+        m = self.model
+
+        self._index: dict[str, _RobotIndex] = {}
+        for r in robots:
+            jids = [m.joint(f"{r.name}/{jn}").id for jn in desc.joint_names]
+            aids = [m.actuator(f"{r.name}/{jn}").id for jn in desc.joint_names]
+            qadr = [int(m.jnt_qposadr[j]) for j in jids]
+            dadr = [int(m.jnt_dofadr[j]) for j in jids]
+            for adr in (qadr, dadr, aids):  # attach keeps a robot's joints contiguous and in order
+                if adr != list(range(adr[0], adr[0] + N_JOINTS)):
+                    raise RuntimeError(f"{r.name}: joints are not contiguous in the model: {adr}")
+            self._index[r.name] = _RobotIndex(
+                qpos=slice(qadr[0], qadr[0] + N_JOINTS), dof=slice(dadr[0], dadr[0] + N_JOINTS),
+                act=slice(aids[0], aids[0] + N_JOINTS), site=m.site(f"{r.name}/tool0").id,
+                dq_max_rad_s=np.array(desc.dq_max_rad_s), q_range_rad=m.jnt_range[jids].copy())
+        self._servo_damping = m.dof_damping.copy()  # the URDF's joint damping (zero)
+        self._freedrive = {name: False for name in self.robots}
+        self._hand_mocap = [int(m.body_mocapid[m.body(f"hand{h}").id]) for h in range(n_hands)]
+        self.links: tuple[tuple[str, str], ...] = tuple(links)
+        """(robot, link) of every link with collision geometry, in ground-truth sensor order."""
+        self._sensordata = self.data.sensordata  # a view: kept to avoid re-wrapping every call
+        self._flags_physics = int(m.opt.disableflags)
+        self._flags_sensing = self._flags_physics & ~int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        self._stale = True
+        self.reset(np.zeros(N_JOINTS))
+
+    # -- state ------------------------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        return float(self.data.time)
+
+    def _robot(self, robot: str) -> _RobotIndex:
+        idx = self._index.get(robot) if isinstance(robot, str) else None
+        if idx is None:
+            raise ValueError(f"unknown robot {robot!r}: the cell has {self.robots}")
+        return idx
+
+    def _refresh(self) -> None:
+        """Bring body, geom and site poses up to date with qpos and the hand positions: after
+        mj_step they still describe the state the step started from."""
+        if self._stale:
+            mujoco.mj_kinematics(self.model, self.data)
+            self._stale = False
+
+    def reset(self, q0_rad: Mapping[str, np.ndarray] | np.ndarray) -> None:
+        """Time 0, joints at `q0_rad` (one (6,) array for all robots, or one per robot name), zero
+        velocity, zero commands, every robot back under velocity servo, every hand parked."""
+        if isinstance(q0_rad, Mapping):
+            unknown = [k for k in q0_rad if k not in self._index]
+            if unknown:
+                raise ValueError(f"reset: unknown robot(s) {unknown}: the cell has {self.robots}")
+            missing = [r for r in self.robots if r not in q0_rad]
+            if missing:
+                raise ValueError(f"reset: no q0_rad for robot(s) {missing}")
+            q0 = {r: finite_array(f"reset q0_rad[{r!r}]", q0_rad[r], (N_JOINTS,))
+                  for r in self.robots}
+        else:
+            q = finite_array("reset q0_rad", q0_rad, (N_JOINTS,))
+            q0 = {r: q for r in self.robots}
+        for r, q in q0.items():
+            rng = self._index[r].q_range_rad
+            bad = np.flatnonzero((q < rng[:, 0]) | (q > rng[:, 1]))
+            if bad.size:
+                i = int(bad[0])
+                raise ValueError(f"reset q0_rad[{r!r}][{i}] ({self.joint_names[i]}) = {q[i]}: "
+                                 f"must be in [{rng[i, 0]:.6g}, {rng[i, 1]:.6g}] rad")
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)  # also parks the hands: their model position is the park
+        for r, q in q0.items():
+            d.qpos[self._index[r].qpos] = q
+        for r in self.robots:
+            self._set_servo(r, freedrive=False)
+        mujoco.mj_forward(m, d)
+        self._stale = False
+
+    def q(self, robot: str) -> np.ndarray:
+        """(6,) joint angles, rad, URDF joint order."""
+        return self.data.qpos[self._robot(robot).qpos].copy()
+
+    def dq(self, robot: str) -> np.ndarray:
+        """(6,) joint velocities, rad/s, URDF joint order."""
+        return self.data.qvel[self._robot(robot).dof].copy()
+
+    def p_cell_tcp(self, robot: str) -> np.ndarray:
+        """(3,) position of the URDF frame `tool0` in the cell frame, m."""
+        idx = self._robot(robot)
+        self._refresh()
+        return self.data.site_xpos[idx.site].copy()
+
+    def R_cell_tcp(self, robot: str) -> np.ndarray:
+        """(3, 3) orientation of `tool0` in the cell frame."""
+        idx = self._robot(robot)
+        self._refresh()
+        return self.data.site_xmat[idx.site].reshape(3, 3).copy()
+
+    def freedrive(self, robot: str) -> bool:
+        """Whether `robot` is in free-drive."""
+        self._robot(robot)
+        return self._freedrive[robot]
+
+    # -- inputs -----------------------------------------------------------------------------
+
+    def command_velocity(self, robot: str, dq_rad_s: np.ndarray) -> np.ndarray:
+        """Set the servo's joint-velocity command (rad/s, held until the next command). Returns what
+        was applied: the command clamped to the URDF velocity limits. Free-drive is unaffected (a
+        command given in free-drive produces no torque)."""
+        idx = self._robot(robot)
+        dq = finite_array(f"command_velocity({robot!r}) dq_rad_s", dq_rad_s, (N_JOINTS,))
+        applied = np.clip(dq, -idx.dq_max_rad_s, idx.dq_max_rad_s)
+        self.data.ctrl[idx.act] = applied
+        return applied
+
+    def set_freedrive(self, robot: str, on: bool) -> None:
+        """Free-drive on: the servo produces no torque, the arm is compliant with joint damping
+        `cfg.freedrive_damping_nms_per_rad`, gravity still compensated. Off: velocity servo again,
+        commanded to zero velocity (the arm holds where it was left, never resumes an old
+        command)."""
+        self._robot(robot)
+        if not isinstance(on, (bool, np.bool_)):
+            raise ValueError(f"set_freedrive({robot!r}) on = {on!r}: must be a bool")
+        self._set_servo(robot, freedrive=bool(on))
+
+    def _set_servo(self, robot: str, freedrive: bool) -> None:
+        m, idx = self.model, self._index[robot]
+        kv = 0.0 if freedrive else np.asarray(self.cfg.kv_nms_per_rad)
+        # MuJoCo's velocity actuator: torque = gain·ctrl + bias·dq, gain = kv, bias[2] = −kv.
+        m.actuator_gainprm[idx.act, 0] = kv
+        m.actuator_biasprm[idx.act, 2] = -kv
+        m.dof_damping[idx.dof] = (np.asarray(self.cfg.freedrive_damping_nms_per_rad) if freedrive
+                                  else self._servo_damping[idx.dof])
+        self.data.ctrl[idx.act] = 0.0
+        self._freedrive[robot] = freedrive
+
+    def place_hand(self, hand: int, p_cell_m: np.ndarray | None) -> None:
+        """Move hand `hand`'s sphere centre to `p_cell_m` (cell frame, m), kinematically: it pushes
+        whatever it meets, through the soft hand contact. None parks it far away (untracked)."""
+        if not isinstance(hand, (int, np.integer)) or isinstance(hand, bool) \
+                or not 0 <= hand < self.n_hands:
+            raise ValueError(f"place_hand: hand = {hand!r}: must be an int in [0, {self.n_hands})")
+        p = (np.array(_P_CELL_PARK_M) if p_cell_m is None
+             else finite_array(f"place_hand({hand}) p_cell_m", p_cell_m, (3,)))
+        self.data.mocap_pos[self._hand_mocap[hand]] = p
+        self._stale = True
+
+    # -- time -------------------------------------------------------------------------------
+
+    def step(self) -> None:
+        """Advance physics by one `cfg.timestep_s`."""
+        mujoco.mj_step(self.model, self.data)
+        self._stale = True
+
+    # -- scoring ----------------------------------------------------------------------------
+
+    def ground_truth(self) -> GroundTruth:
+        """Signed hand-to-link distances and penetrations for the current state.
+
+        Evaluates the geomdist sensors, which physics steps leave disabled: the flag is lifted for
+        this one call of `mj_sensorPos` (position stage only; poses were refreshed just before).
+        """
+        m, d = self.model, self.data
+        self._refresh()
+        m.opt.disableflags = self._flags_sensing
+        try:
+            mujoco.mj_sensorPos(m, d)
+        finally:
+            m.opt.disableflags = self._flags_physics
+        horizon = self.cfg.distance_horizon_m
+        links, n_links = self.links, len(self.links)
+        dist_all = self._sensordata.tolist()
+        min_d: list[float] = []
+        nearest: list[tuple[str, str]] = []
+        contacts: list[Contact] = []
+        for h in range(self.n_hands):
+            dist = dist_all[h * n_links:(h + 1) * n_links]
+            best = min(dist)
+            if best < horizon:
+                min_d.append(best)
+                nearest.append(links[dist.index(best)])
+            else:
+                min_d.append(horizon)
+                nearest.append(("", ""))
+            if best < 0.0:
+                contacts += [Contact(h, *links[i], -x) for i, x in enumerate(dist) if x < 0.0]
+        return GroundTruth(float(d.time), np.array(min_d), tuple(nearest), tuple(contacts))
+
+
+# ------------------------------------------------------------------------------------ benchmark
+
+
+def bench_step(n_steps: int = 5000) -> dict[str, float]:
+    """Wall time of `step()` and `ground_truth()` for one robot and one hand that sweeps past the
+    moving arm (in and out of contact), in µs per call, with time.perf_counter_ns."""
+    if not isinstance(n_steps, int) or n_steps < 10:
+        raise ValueError(f"bench_step n_steps = {n_steps!r}: must be an int >= 10")
+    cfg = SimConfig()
+    sim = CellSim(cfg)
+    sim.reset(np.array([0.0, -1.2, 1.5, -1.9, -1.57, 0.0]))
+    p_start = sim.p_cell_tcp("robot0") + np.array([0.0, -0.6, 0.0])
+    phase = np.arange(N_JOINTS)
+    t_step = np.empty(n_steps, dtype=np.int64)
+    t_gt = np.empty(n_steps, dtype=np.int64)
+    clock = time.perf_counter_ns
+    for k in range(n_steps):
+        t = k * cfg.timestep_s
+        sim.command_velocity("robot0", 0.3 * np.sin(2 * math.pi * 0.5 * t + phase))
+        sim.place_hand(0, p_start + np.array([0.0, 0.7 * math.sin(2 * math.pi * 0.25 * t), 0.0]))
+        t0 = clock()
+        sim.step()
+        t1 = clock()
+        sim.ground_truth()
+        t2 = clock()
+        t_step[k], t_gt[k] = t1 - t0, t2 - t1
+    both = t_step + t_gt
+    us = 1e-3
+    p50_both = float(np.percentile(both, 50))
+    return {
+        "n_steps": float(n_steps),
+        "step_us_p50": float(np.percentile(t_step, 50)) * us,
+        "step_us_p99": float(np.percentile(t_step, 99)) * us,
+        "ground_truth_us_p50": float(np.percentile(t_gt, 50)) * us,
+        "ground_truth_us_p99": float(np.percentile(t_gt, 99)) * us,
+        "step_plus_ground_truth_us_p50": p50_both * us,
+        "step_plus_ground_truth_us_p99": float(np.percentile(both, 99)) * us,
+        "realtime_factor_p50": cfg.timestep_s / (p50_both * 1e-9),
+    }
