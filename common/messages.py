@@ -370,6 +370,9 @@ class JointVelocityCommand(_Message):
     robot: robot id.
     dq:    joint velocity set-point base → wrist 3, rad/s; each |dq| <= 10.
     mode:  the mode (one of MODES) the command was computed in.
+    hand_t_ns: `t_ns` of the newest HandPose the command used (0: none). The end-to-end latency
+           benchmark compares it with the receiver's wall clock, which is meaningful only when
+           tracker and robot_io share a host clock; nothing on the control path reads it.
     seq, t_ns: as in every message.
     """
 
@@ -380,6 +383,7 @@ class JointVelocityCommand(_Message):
     robot: str = _f(_id)
     dq: Vec6 = _f(_joint_vel6)
     mode: ModeName = _f(_mode)
+    hand_t_ns: int = _f(_uint, 0)
     seq: int = _f(_uint, 0)
     t_ns: int = _f(_uint, 0)
 
