@@ -9,6 +9,7 @@ The layout (docs/wire-protocol.md):
     cobotgear/{cell}/robot/{robot}/mode                 Mode
     cobotgear/{cell}/robot/{robot}/cmd/joint_velocity   JointVelocityCommand
     cobotgear/{cell}/robot/{robot}/goal                 Goal
+    cobotgear/{cell}/robot/{robot}/telemetry/control    ControlTelemetry (watching only)
     cobotgear/{cell}/alive/{service}/{id}               liveliness token of a running service
 
 An id (cell, hand, robot, service, instance) is lower-case `[a-z0-9_-]+`, so it can never carry a
@@ -67,6 +68,11 @@ def robot_goal(cell: str, robot: str) -> str:
     return f"{ROOT}/{check_id('cell', cell)}/robot/{check_id('robot', robot)}/goal"
 
 
+def control_telemetry(cell: str, robot: str) -> str:
+    """`cobotgear/{cell}/robot/{robot}/telemetry/control`: ControlTelemetry, for watching only."""
+    return f"{ROOT}/{check_id('cell', cell)}/robot/{check_id('robot', robot)}/telemetry/control"
+
+
 def alive(cell: str, service: str, instance: str) -> str:
     """`cobotgear/{cell}/alive/{service}/{instance}`: liveliness token of one running service."""
     return (
@@ -101,6 +107,7 @@ BUILDERS: dict[str, Callable[..., str]] = {
     "robot_mode": robot_mode,
     "joint_velocity_cmd": joint_velocity_cmd,
     "robot_goal": robot_goal,
+    "control_telemetry": control_telemetry,
     "alive": alive,
 }
 
@@ -119,6 +126,7 @@ _LAYOUTS: dict[str, tuple[tuple[str | None, ...], tuple[str, ...]]] = {
     "robot_mode": (("robot", None, "mode"), ("robot",)),
     "joint_velocity_cmd": (("robot", None, "cmd", "joint_velocity"), ("robot",)),
     "robot_goal": (("robot", None, "goal"), ("robot",)),
+    "control_telemetry": (("robot", None, "telemetry", "control"), ("robot",)),
     "alive": (("alive", None, None), ("service", "instance")),
 }
 

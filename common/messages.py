@@ -413,8 +413,51 @@ class Goal(_Message):
     t_ns: int = _f(_uint, 0)
 
 
-Message = HandPose | RobotState | Mode | JointVelocityCommand | Goal
-MESSAGE_TYPES: tuple[type[_Message], ...] = (HandPose, RobotState, Mode, JointVelocityCommand, Goal)
+def _unit_interval(where: str, v: Any) -> float:
+    x = _number(where, v)
+    if not 0.0 <= x <= 1.0:
+        raise _bad("non_finite" if not math.isfinite(x) else "out_of_range", where, v, "in [0, 1]")
+    return x
+
+
+def _non_negative(where: str, v: Any) -> float:
+    x = _number(where, v)
+    if not 0.0 <= x < math.inf:
+        raise _bad("non_finite" if not math.isfinite(x) else "out_of_range", where, v,
+                   "a finite number >= 0")
+    return x
+
+
+@dataclass(frozen=True)
+class ControlTelemetry(_Message):
+    """What the controller's APF law did on one step, for telemetry only (never control).
+
+    robot:  robot id.
+    mode:   the mode (one of MODES) the command was computed in.
+    v_cmd:  the Cartesian TCP velocity requested of the inverse kinematics, cell frame, m/s.
+    f_rep:  the summed repulsion of the hands inside dAT, cell frame, m/s (kCA absorb krep).
+    weight: null-space blend weight e^(-τ·dRO) of eqs. (13)/(16), in [0, 1]; 0 in position mode.
+    cond:   condition number of the TCP Jacobian, >= 0 (finite).
+    seq, t_ns: as in every message.
+    """
+
+    SCHEMA: ClassVar[str] = "cobotgear.ControlTelemetry/1"
+    KEY_KIND: ClassVar[str] = "control_telemetry"
+    PUBLISHER: ClassVar[tuple[str, ...]] = ("robot",)
+
+    robot: str = _f(_id)
+    mode: ModeName = _f(_mode)
+    v_cmd: Vec3 = _f(_velocity3)
+    f_rep: Vec3 = _f(_finite3)
+    weight: float = _f(_unit_interval, 0.0)
+    cond: float = _f(_non_negative, 1.0)
+    seq: int = _f(_uint, 0)
+    t_ns: int = _f(_uint, 0)
+
+
+Message = HandPose | RobotState | Mode | JointVelocityCommand | Goal | ControlTelemetry
+MESSAGE_TYPES: tuple[type[_Message], ...] = (HandPose, RobotState, Mode, JointVelocityCommand, Goal,
+                                             ControlTelemetry)
 T = TypeVar("T", bound=_Message)
 
 

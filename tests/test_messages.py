@@ -22,6 +22,7 @@ from common.messages import (
     DecodeError,
     Goal,
     HandPose,
+    ControlTelemetry,
     JointVelocityCommand,
     Mode,
     Receiver,
@@ -44,6 +45,7 @@ VALID = [
     JointVelocityCommand("robot0", (0.0, 0.1, -0.1, 0.0, 0.0, 0.0), "avoid_imminent", seq=11),
     Goal("robot0", (0.6, 0.2, 0.4), (0.0, 0.1, 0.0), task="triangle", index=2, seq=1),
     Goal("robot0", (0.6, 0.2, 0.4)),
+    ControlTelemetry("robot0", "avoid", (0.1, 0.0, 0.0), (0.0, 2.5, -1.0), 0.13, 7.2, seq=4),
 ]
 ONE_OF_EACH = {type(m): m for m in VALID}
 IDS = [f"{type(m).__name__}-{i}" for i, m in enumerate(VALID)]
