@@ -34,6 +34,19 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _up(args: argparse.Namespace) -> int:
+    from common.cell import CellConfig
+    from cobotgear.launcher import UpConfig, main as up
+
+    tracker, *replay = args.tracker
+    if tracker == "replay" and len(replay) != 1:
+        raise SystemExit("cobotgear up: --tracker replay needs the recording: --tracker replay FILE")
+    cfg = UpConfig(CellConfig.local(args.robots, args.hands, args.cell, args.listen), tracker,
+                   replay[0] if replay else None, args.task, args.duration, tuple(args.rerun),
+                   args.listen, args.seed, Path(args.out))
+    return up(cfg)
+
+
 def _tree(args: argparse.Namespace) -> int:
     from common.config import ControlConfig
     from common.control.tree import build_tree
@@ -59,6 +72,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("tree", help="print the behaviour tree with the default thresholds")
     t.set_defaults(func=_tree)
+
+    u = sub.add_parser("up", help="start a whole cell as local processes on loopback")
+    u.add_argument("--robots", type=int, default=1)
+    u.add_argument("--hands", type=int, default=1)
+    u.add_argument("--cell", default="cell0")
+    u.add_argument("--tracker", nargs="+", default=["synthetic"], metavar="SOURCE",
+                   help="synthetic | replay FILE | none (external clients publish the hands)")
+    u.add_argument("--task", default="triangle", help="triangle | pickplace | idle | FILE")
+    u.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until Ctrl-C)")
+    u.add_argument("--rerun", nargs="+", default=["none"], metavar="MODE",
+                   help="save PATH | serve | web | none")
+    u.add_argument("--listen", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                   help="the endpoint external clients connect to (client mode)")
+    u.add_argument("--seed", type=int, default=0, help="seed of the synthetic humans")
+    u.add_argument("--out", default="out", help="directory for logs, statistics and the summary")
+    u.set_defaults(func=_up)
+
+    for name in ("sim", "robot_io", "supervisor", "controller", "tracker", "telemetry"):
+        module = __import__(f"services.{name}.cli", fromlist=["register"])
+        module.register(sub)
     return p
 
 

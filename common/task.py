@@ -38,6 +38,15 @@ class Task:
     loop: bool = False
     tolerance_m: float = 0.01     # a waypoint is reached within this distance
 
+    def placed(self, p_cell_base_m: Sequence[float], yaw_rad: float) -> "Task":
+        """The same task for a robot whose base stands at `p_cell_base_m`, turned by `yaw_rad`:
+        waypoints given in the robot's base frame, returned in the cell frame."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        bx, by, bz = p_cell_base_m
+        wps = tuple(Waypoint((bx + c * x - s * y, by + s * x + c * y, bz + z), w.pause_s, w.label)
+                    for w in self.waypoints for x, y, z in [w.p_cell_m])
+        return Task(self.name, wps, self.loop, self.tolerance_m)
+
     def __post_init__(self) -> None:
         if not self.waypoints:
             raise ValueError(f"Task {self.name!r}: needs at least one waypoint")

@@ -109,7 +109,7 @@ class Latest(Generic[T]):
         if msg is None:
             return
         stamped = Stamped(msg, now)
-        ident = getattr(msg, "hand", None) or getattr(msg, "robot", None) or key
+        ident = getattr(msg, type(msg).PUBLISHER[0], key)
         with self._lock:
             self._latest[ident] = stamped
         if self.on_sample is not None:

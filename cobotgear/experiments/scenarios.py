@@ -144,3 +144,13 @@ EXPERIMENTS: dict[str, Callable[[], list[Scenario]]] = {
     "triangle": triangle_scenarios,
     "pickplace": pickplace_scenarios,
 }
+
+
+def preset_task(name: str, loop: bool = True) -> Task:
+    """A named task in the robot's base frame: `triangle` or `pickplace` (looped for a live cell)."""
+    if name == "triangle":
+        return triangle_task(loop=loop)
+    if name == "pickplace":
+        t = pickplace_task()
+        return Task(t.name, t.waypoints, loop=loop, tolerance_m=t.tolerance_m)
+    raise ValueError(f"unknown task {name!r}: expected triangle, pickplace, idle or a task file")

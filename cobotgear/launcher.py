@@ -1,0 +1,250 @@
+"""`cobotgear up`: a whole cell as local processes on loopback, stopped cleanly.
+
+The launcher's own Zenoh session is the hub: it listens on the advertised endpoint (default
+tcp/127.0.0.1:7447) and every service connects to it as a peer, with multicast scouting off.
+External clients connect to the same endpoint in client mode. The launcher watches the cell
+(modes, ground truth) for the summary it prints at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common import keys, messages as msg
+from common.cell import CellConfig
+from common.config import check_range
+from services.runtime import ZenohConfig, open_session
+
+log = logging.getLogger("cobotgear.up")
+
+# Stop order: sources first, then the controller (leaves zero commands), the supervisor,
+# robot_io (stops its robot), the simulator last; telemetry flushes after everything.
+_STOP_ORDER = ("tracker", "controller", "supervisor", "robot_io", "sim", "telemetry")
+
+
+@dataclass(frozen=True)
+class UpConfig:
+    cell: CellConfig = field(default_factory=CellConfig)
+    tracker: str = "synthetic"            # synthetic | replay | none
+    replay_path: str | None = None
+    task: str = "triangle"                # triangle | pickplace | idle | FILE
+    duration_s: float | None = None       # None: until Ctrl-C
+    rerun: tuple[str, ...] = ("none",)    # ("save", PATH) | ("serve",) | ("web",) | ("none",)
+    listen: str = "tcp/127.0.0.1:7447"
+    seed: int = 0
+    out_dir: Path = Path("out")            # logs and robot_io statistics
+    ready_timeout_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.tracker not in ("synthetic", "replay", "none"):
+            raise ValueError(f"UpConfig.tracker = {self.tracker!r}: must be synthetic, replay or none")
+        if self.tracker == "replay" and not (self.replay_path and Path(self.replay_path).is_file()):
+            raise ValueError(f"UpConfig.replay_path = {self.replay_path!r}: must be a recording file")
+        if self.duration_s is not None:
+            check_range(self, "duration_s", 0.0, 1e7, "s", lo_open=True)
+        if self.rerun[0] not in ("save", "serve", "web", "none") or (
+                self.rerun[0] == "save" and len(self.rerun) != 2):
+            raise ValueError(f"UpConfig.rerun = {self.rerun!r}: must be save PATH, serve, web or none")
+
+
+def _port_of(endpoint: str) -> int:
+    return int(endpoint.rsplit(":", 1)[1])
+
+
+def service_commands(cfg: UpConfig) -> list[tuple[str, str, list[str]]]:
+    """(kind, instance, argv) of every process of the cell, in start order."""
+    py = [sys.executable, "-m"]
+    common = ["--cell", cfg.cell.cell, "--robots", str(len(cfg.cell.robots)),
+              "--hands", str(len(cfg.cell.hands)), "--connect", cfg.listen]
+    stats = cfg.out_dir / "stats"
+    cmds = [("sim", "0", py + ["services.sim", *common])]
+    for r in cfg.cell.robots:
+        cmds.append(("robot_io", r.name, py + ["services.robot_io", *common, "--robot", r.name,
+                                                "--stats-out", str(stats / f"{r.name}.json")]))
+    cmds.append(("supervisor", "0", py + ["services.supervisor", *common]))
+    cmds.append(("controller", "0", py + ["services.controller", *common, "--task", cfg.task]))
+    if cfg.tracker != "none":
+        for i, hand in enumerate(cfg.cell.hands):
+            src = (["--source", "synthetic", "--seed", str(cfg.seed + i)] if cfg.tracker == "synthetic"
+                   else ["--source", "replay", "--replay", str(cfg.replay_path), "--loop"])
+            cmds.append(("tracker", hand, py + ["services.tracker", *common, "--hand", hand, *src]))
+    if cfg.rerun[0] != "none":
+        cmds.append(("telemetry", "0", py + ["services.telemetry", *common, "--rerun", *cfg.rerun]))
+    return cmds
+
+
+@dataclass
+class Watch:
+    """What the launcher's hub session sees of the cell, for the summary."""
+
+    modes: dict[str, Counter] = field(default_factory=dict)
+    min_distance_m: float = math.inf
+    contacts_driven: int = 0
+    contacts_freedrive: int = 0
+    last_mode: dict[str, str] = field(default_factory=dict)
+    _in_contact: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_mode(self, sample) -> None:
+        try:
+            m = msg.decode(sample.payload.to_bytes(), msg.Mode)
+        except msg.DecodeError:
+            return
+        with self.lock:
+            self.modes.setdefault(m.robot, Counter())[m.mode] += 1
+            self.last_mode[m.robot] = m.mode
+
+    def on_ground_truth(self, sample) -> None:
+        report_type = getattr(msg, "GroundTruthReport", None)
+        if report_type is None:
+            return
+        try:
+            g = msg.decode(sample.payload.to_bytes(), report_type)
+        except msg.DecodeError:
+            return
+        with self.lock:
+            if g.min_distance_m:
+                self.min_distance_m = min(self.min_distance_m, min(g.min_distance_m))
+            touching = bool(g.contacts)
+            if touching and not self._in_contact:
+                robots = {c[1] for c in g.contacts}
+                if all(self.last_mode.get(r) == "freedrive" for r in robots):
+                    self.contacts_freedrive += 1
+                else:
+                    self.contacts_driven += 1
+            self._in_contact = touching
+
+
+def _percentiles(values: list[float]) -> dict:
+    if not values:
+        return {}
+    import numpy as np
+    a = np.array(values)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "p99.9": float(np.percentile(a, 99.9)), "n": len(values)}
+
+
+def summary(cfg: UpConfig, watch: Watch, codes: dict[str, int | None]) -> dict:
+    latency_ms: list[float] = []
+    for r in cfg.cell.robots:
+        path = cfg.out_dir / "stats" / f"{r.name}.json"
+        if path.is_file():
+            latency_ms += [x / 1e6 for x in json.loads(path.read_text()).get("latency_ns", [])]
+    with watch.lock:
+        modes = {r: dict(c) for r, c in watch.modes.items()}
+        out = {"collisions": watch.contacts_driven, "freedrive_contacts": watch.contacts_freedrive,
+               "min_hand_robot_distance_m": None if math.isinf(watch.min_distance_m)
+               else round(watch.min_distance_m, 4),
+               "mode_samples": modes, "latency_ms": _percentiles(latency_ms),
+               "exit_codes": codes}
+    return out
+
+
+class Cell:
+    """The running processes of one cell."""
+
+    def __init__(self, cfg: UpConfig) -> None:
+        self.cfg = cfg
+        self.procs: list[tuple[str, str, subprocess.Popen]] = []
+
+    def start(self) -> None:
+        logs = self.cfg.out_dir / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        (self.cfg.out_dir / "stats").mkdir(parents=True, exist_ok=True)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        for kind, inst, argv in service_commands(self.cfg):
+            fh = open(logs / f"{kind}-{inst}.log", "w")
+            # Own session: a Ctrl-C on the terminal reaches the launcher only, which then stops
+            # the services in order.
+            p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                 start_new_session=True)
+            self.procs.append((kind, inst, p))
+
+    def dead(self) -> list[str]:
+        return [f"{k}-{i} (exit {p.returncode})" for k, i, p in self.procs if p.poll() is not None]
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int | None]:
+        codes: dict[str, int | None] = {}
+        for kind in _STOP_ORDER:
+            group = [(k, i, p) for k, i, p in self.procs if k == kind]
+            for _, _, p in group:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            for k, i, p in group:
+                try:
+                    codes[f"{k}-{i}"] = p.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    codes[f"{k}-{i}"] = p.wait()
+        return codes
+
+
+def wait_ready(session, cfg: UpConfig, cell: Cell, stop: threading.Event) -> bool:
+    expected = {f"{k}/{i}" for k, i, _ in service_commands(cfg)}
+    deadline = time.monotonic() + cfg.ready_timeout_s
+    while time.monotonic() < deadline and not stop.is_set():
+        alive = set()
+        for reply in session.liveliness().get(keys.all_alive(cfg.cell.cell), timeout=1.0):
+            try:
+                parsed = keys.parse(str(reply.ok.key_expr))
+                alive.add("/".join(parsed.ids[1:]))
+            except (ValueError, AttributeError):
+                continue
+        if expected <= alive:
+            return True
+        if cell.dead():
+            log.error("a service died while starting: %s", ", ".join(cell.dead()))
+            return False
+        time.sleep(0.2)
+    log.error("services not ready after %.0f s: missing %s", cfg.ready_timeout_s,
+              ", ".join(sorted(expected - alive)))
+    return False
+
+
+def main(cfg: UpConfig, stop: threading.Event | None = None, on_ready=None) -> int:
+    """Run the cell until `stop`, the duration, or a service dying; returns 0 when all was well."""
+    if stop is None:
+        from services.runtime import stop_on_signals
+        stop = stop_on_signals()
+    watch = Watch()
+    cell_id = cfg.cell.cell
+    with open_session(ZenohConfig("peer", listen=(cfg.listen,))) as session:
+        subs = [session.declare_subscriber(keys.robot_mode(cell_id, r.name), watch.on_mode)
+                for r in cfg.cell.robots]
+        if "sim_ground_truth" in keys.BUILDERS:
+            subs.append(session.declare_subscriber(keys.BUILDERS["sim_ground_truth"](cell_id),
+                                                   watch.on_ground_truth))
+        cell = Cell(cfg)
+        cell.start()
+        ok = wait_ready(session, cfg, cell, stop)
+        if ok:
+            print(f"cell {cell_id} up: {len(cfg.cell.robots)} robot(s), {len(cfg.cell.hands)} "
+                  f"hand(s), task {cfg.task}, tracker {cfg.tracker}", flush=True)
+            print(f"external clients: connect in client mode to {cfg.listen}", flush=True)
+            if on_ready is not None:
+                on_ready()
+            t_end = None if cfg.duration_s is None else time.monotonic() + cfg.duration_s
+            while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+                if cell.dead():
+                    log.error("service died: %s", ", ".join(cell.dead()))
+                    ok = False
+                    break
+                stop.wait(0.2)
+        codes = cell.stop()
+        for s in subs:
+            s.undeclare()
+    report = summary(cfg, watch, codes)
+    (cfg.out_dir / "summary.json").write_text(json.dumps(report, indent=2))
+    print(json.dumps(report, indent=2), flush=True)
+    return 0 if ok and all(c == 0 for c in codes.values()) else 1

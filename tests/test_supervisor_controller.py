@@ -1,0 +1,135 @@
+"""Supervisor and controller services over real Zenoh sessions on loopback (threads, real main)."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from common import keys, messages as msg
+from common.cell import CellConfig
+from common.robot_model import UR10Model
+from services.controller.service import ControllerConfig, main as controller_main
+from services.runtime import ZenohConfig, open_session
+from services.supervisor.service import SupervisorConfig, main as supervisor_main
+from tests.conftest import Q_MID, free_endpoint
+
+CELL = CellConfig()
+
+
+@pytest.fixture
+def hub():
+    ep = free_endpoint()
+    with open_session(ZenohConfig("peer", listen=(ep,))) as session:
+        yield session, ep
+
+
+class Collector:
+    """Samples of one key, and a cursor: `wait_for` looks only past the previous match."""
+
+    def __init__(self, session, key, kind):
+        self.items, self.kind, self.pos = [], kind, 0
+        self.sub = session.declare_subscriber(key, self._cb)
+
+    def _cb(self, sample):
+        self.items.append(msg.decode(sample.payload.to_bytes(), self.kind))
+
+    def wait_for(self, pred, timeout=5.0):
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            items = list(self.items)
+            for i in range(self.pos, len(items)):
+                if pred(items[i]):
+                    self.pos = i + 1
+                    return items[i]
+            time.sleep(0.01)
+        raise AssertionError(f"no matching {self.kind.__name__} in {len(self.items)} samples; "
+                             f"last: {self.items[-1:]}")
+
+
+def _run(target, cfg):
+    stop = threading.Event()
+    t = threading.Thread(target=target, args=(cfg, stop), daemon=True)
+    t.start()
+    return stop, t
+
+
+def _state(seq, q=Q_MID):
+    kin = UR10Model().kinematics(q, np.zeros(6))
+    return msg.RobotState("robot0", tuple(q), (0.0,) * 6, tuple(kin.p_cell_tcp), (0.0, 0.0, 0.0),
+                          seq=seq, t_ns=time.time_ns()), kin.p_cell_tcp
+
+
+def test_supervisor_modes_follow_the_hand_and_stop_when_it_goes_silent(hub):
+    session, ep = hub
+    modes = Collector(session, keys.robot_mode("cell0", "robot0"), msg.Mode)
+    stop, t = _run(supervisor_main, SupervisorConfig(CELL, zenoh=ZenohConfig(connect=(ep,))))
+    try:
+        state_pub = session.declare_publisher(keys.robot_state("cell0", "robot0"))
+        hand_pub = session.declare_publisher(keys.hand_pose("cell0", "hand0"))
+        seq = 0
+
+        def tick(hand_offset=None, n=10):
+            nonlocal seq
+            for _ in range(n):
+                seq += 1
+                state, p = _state(seq)
+                state_pub.put(msg.encode(state))
+                if hand_offset is not None:
+                    hand_pub.put(msg.encode(msg.HandPose("hand0", tuple(p + hand_offset), None,
+                                                         True, "test", seq=seq)))
+                time.sleep(0.005)
+
+        tick()
+        modes.wait_for(lambda m: m.mode == "position" and m.hand is None)
+        tick(np.array([0.0, 0.15, 0.0]))
+        modes.wait_for(lambda m: m.mode == "avoid" and m.hand == "hand0")
+        tick(np.array([0.0, 0.05, 0.0]))
+        modes.wait_for(lambda m: m.mode == "freedrive")
+        tick(np.array([0.0, 0.5, 0.0]))
+        modes.wait_for(lambda m: m.mode == "position" and m.d_ro is not None and m.d_ro > 0.2)
+        t_silent = time.monotonic()
+        tick(n=20)                                  # the hand goes silent, states go on
+        stop_msg = modes.wait_for(lambda m: m.mode == "protective_stop")
+        assert "hand0 silent" in stop_msg.reason
+        assert time.monotonic() - t_silent < 1.0
+        tick(np.array([0.0, 0.5, 0.0]))             # fresh again: the stop clears
+        modes.wait_for(lambda m: m.mode == "position")
+    finally:
+        stop.set()
+        t.join(5)
+    assert not t.is_alive()
+
+
+def test_controller_commands_zero_without_fresh_inputs_and_moves_with_them(hub):
+    session, ep = hub
+    cmds = Collector(session, keys.joint_velocity_cmd("cell0", "robot0"), msg.JointVelocityCommand)
+    stop, t = _run(controller_main, ControllerConfig(CELL, zenoh=ZenohConfig(connect=(ep,))))
+    try:
+        state_pub = session.declare_publisher(keys.robot_state("cell0", "robot0"))
+        mode_pub = session.declare_publisher(keys.robot_mode("cell0", "robot0"))
+        for seq in range(1, 30):                    # states but no supervisor: zero
+            state_pub.put(msg.encode(_state(seq)[0]))
+            time.sleep(0.004)
+        cmds.wait_for(lambda c: c.mode == "protective_stop" and not any(c.dq))
+        for seq in range(30, 80):                   # a supervisor says position: the arm moves
+            state_pub.put(msg.encode(_state(seq)[0]))
+            mode_pub.put(msg.encode(msg.Mode("robot0", "position", seq=seq)))
+            time.sleep(0.004)
+        cmds.wait_for(lambda c: c.mode == "position" and max(abs(x) for x in c.dq) > 0.01)
+        for seq in range(80, 110):
+            state_pub.put(msg.encode(_state(seq)[0]))
+            mode_pub.put(msg.encode(msg.Mode("robot0", "freedrive", 0.05, "hand0", seq=seq)))
+            time.sleep(0.004)
+        cmds.wait_for(lambda c: c.mode == "freedrive" and not any(c.dq))
+        # Bad samples are counted and ignored; the loop keeps running.
+        state_pub.put(b"\x93garbage")
+        state_pub.put(msg.encode(_state(200)[0])[:-3])
+        time.sleep(0.1)
+        assert t.is_alive()
+    finally:
+        stop.set()
+        t.join(5)
+    assert not t.is_alive()
+    last = cmds.items[-1]
+    assert last.mode == "protective_stop" and not any(last.dq)   # left at zero on shutdown
