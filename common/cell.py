@@ -16,8 +16,6 @@ from common.config import check_range
 
 # Where robots stand by default: side by side 1.6 m apart, all facing +y, so their reaches never overlap.
 _DEFAULT_BASES = [((1.6 * i, 0.0, 0.0), 0.0) for i in range(8)]
-                  ((1.6, 1.7, 0.0), math.pi), ((3.2, 0.0, 0.0), 0.0), ((3.2, 1.7, 0.0), math.pi),
-                  ((4.8, 0.0, 0.0), 0.0), ((4.8, 1.7, 0.0), math.pi)]
 
 
 @dataclass(frozen=True)
