@@ -68,7 +68,7 @@ def service_commands(cfg: UpConfig) -> list[tuple[str, str, list[str]]]:
     common = ["--cell", cfg.cell.cell, "--robots", str(len(cfg.cell.robots)),
               "--hands", str(len(cfg.cell.hands)), "--connect", cfg.listen]
     stats = cfg.out_dir / "stats"
-    cmds = [("sim", "0", py + ["services.sim", *common])]
+    cmds = [("sim", "sim0", py + ["services.sim", *common])]
     for r in cfg.cell.robots:
         cmds.append(("robot_io", r.name, py + ["services.robot_io", *common, "--robot", r.name,
                                                 "--stats-out", str(stats / f"{r.name}.json")]))
@@ -78,7 +78,8 @@ def service_commands(cfg: UpConfig) -> list[tuple[str, str, list[str]]]:
         for i, hand in enumerate(cfg.cell.hands):
             src = (["--source", "synthetic", "--seed", str(cfg.seed + i)] if cfg.tracker == "synthetic"
                    else ["--source", "replay", "--replay", str(cfg.replay_path), "--loop"])
-            cmds.append(("tracker", hand, py + ["services.tracker", *common, "--hand", hand, *src]))
+            cmds.append(("tracker", hand, py + ["services.tracker", "--cell", cfg.cell.cell,
+                                                 "--connect", cfg.listen, "--hand", hand, *src]))
     if cfg.rerun[0] != "none":
         cmds.append(("telemetry", "0", py + ["services.telemetry", *common, "--rerun", *cfg.rerun]))
     return cmds
@@ -106,11 +107,8 @@ class Watch:
             self.last_mode[m.robot] = m.mode
 
     def on_ground_truth(self, sample) -> None:
-        report_type = getattr(msg, "GroundTruthReport", None)
-        if report_type is None:
-            return
         try:
-            g = msg.decode(sample.payload.to_bytes(), report_type)
+            g = msg.decode(sample.payload.to_bytes(), msg.GroundTruthReport)
         except msg.DecodeError:
             return
         with self.lock:
@@ -149,6 +147,27 @@ def summary(cfg: UpConfig, watch: Watch, codes: dict[str, int | None]) -> dict:
                "mode_samples": modes, "latency_ms": _percentiles(latency_ms),
                "exit_codes": codes}
     return out
+
+
+def format_summary(report: dict, cfg: UpConfig) -> str:
+    lines = ["", "summary:",
+             f"  collisions (contact while driven): {report['collisions']}",
+             f"  contacts in free-drive:            {report['freedrive_contacts']}",
+             f"  minimum hand-robot distance:       {report['min_hand_robot_distance_m']} m"]
+    for robot, counts in report["mode_samples"].items():
+        total = sum(counts.values()) or 1
+        share = ", ".join(f"{m} {100 * n / total:.1f}%" for m, n in sorted(counts.items()))
+        lines.append(f"  {robot} time per mode:  {share}")
+    lat = report["latency_ms"]
+    if lat:
+        lines.append(f"  hand-to-command latency: p50 {lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms "
+                     f"({lat['n']} commands)")
+    bad = {k: v for k, v in report["exit_codes"].items() if v != 0}
+    lines.append("  every service exited 0" if not bad else f"  services exited badly: {bad}")
+    if cfg.rerun[0] == "save":
+        lines.append(f"  recording: {cfg.rerun[1]}  (open it with: rerun {cfg.rerun[1]})")
+    lines.append(f"  logs: {cfg.out_dir / 'logs'}/, summary: {cfg.out_dir / 'summary.json'}")
+    return "\n".join(lines)
 
 
 class Cell:
@@ -212,7 +231,8 @@ def wait_ready(session, cfg: UpConfig, cell: Cell, stop: threading.Event) -> boo
     return False
 
 
-def main(cfg: UpConfig, stop: threading.Event | None = None, on_ready=None) -> int:
+def main(cfg: UpConfig, stop: threading.Event | None = None, on_ready=None,
+         quiet: bool = False) -> int:
     """Run the cell until `stop`, the duration, or a service dying; returns 0 when all was well."""
     if stop is None:
         from services.runtime import stop_on_signals
@@ -222,16 +242,16 @@ def main(cfg: UpConfig, stop: threading.Event | None = None, on_ready=None) -> i
     with open_session(ZenohConfig("peer", listen=(cfg.listen,))) as session:
         subs = [session.declare_subscriber(keys.robot_mode(cell_id, r.name), watch.on_mode)
                 for r in cfg.cell.robots]
-        if "sim_ground_truth" in keys.BUILDERS:
-            subs.append(session.declare_subscriber(keys.BUILDERS["sim_ground_truth"](cell_id),
-                                                   watch.on_ground_truth))
+        subs.append(session.declare_subscriber(keys.sim_ground_truth(cell_id, "sim0"),
+                                               watch.on_ground_truth))
         cell = Cell(cfg)
         cell.start()
         ok = wait_ready(session, cfg, cell, stop)
-        if ok:
+        if ok and not quiet:
             print(f"cell {cell_id} up: {len(cfg.cell.robots)} robot(s), {len(cfg.cell.hands)} "
                   f"hand(s), task {cfg.task}, tracker {cfg.tracker}", flush=True)
             print(f"external clients: connect in client mode to {cfg.listen}", flush=True)
+        if ok:
             if on_ready is not None:
                 on_ready()
             t_end = None if cfg.duration_s is None else time.monotonic() + cfg.duration_s
@@ -246,5 +266,6 @@ def main(cfg: UpConfig, stop: threading.Event | None = None, on_ready=None) -> i
             s.undeclare()
     report = summary(cfg, watch, codes)
     (cfg.out_dir / "summary.json").write_text(json.dumps(report, indent=2))
-    print(json.dumps(report, indent=2), flush=True)
+    if not quiet:
+        print(format_summary(report, cfg), flush=True)
     return 0 if ok and all(c == 0 for c in codes.values()) else 1

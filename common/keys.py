@@ -11,6 +11,9 @@ The layout (docs/wire-protocol.md):
     cobotgear/{cell}/robot/{robot}/goal                 Goal
     cobotgear/{cell}/robot/{robot}/telemetry/control    ControlTelemetry (watching only)
     cobotgear/{cell}/alive/{service}/{id}               liveliness token of a running service
+    cobotgear/{cell}/sim/{robot}/joint_cmd              SimCommand (robot_io's sim backend → sim)
+    cobotgear/{cell}/sim/{robot}/joints                 SimJoints (sim → robot_io's sim backend)
+    cobotgear/{cell}/sim/{sim}/ground_truth             GroundTruthReport (sim, for scoring only)
 
 An id (cell, hand, robot, service, instance) is lower-case `[a-z0-9_-]+`, so it can never carry a
 separator (`/`) or a Zenoh wildcard / special character (`*`, `$`, `?`, `#`) into a key.
@@ -81,6 +84,21 @@ def alive(cell: str, service: str, instance: str) -> str:
     )
 
 
+def sim_joint_cmd(cell: str, robot: str) -> str:
+    """`cobotgear/{cell}/sim/{robot}/joint_cmd`: SimCommand to one simulated robot's controller."""
+    return f"{ROOT}/{check_id('cell', cell)}/sim/{check_id('robot', robot)}/joint_cmd"
+
+
+def sim_joints(cell: str, robot: str) -> str:
+    """`cobotgear/{cell}/sim/{robot}/joints`: SimJoints from one simulated robot's controller."""
+    return f"{ROOT}/{check_id('cell', cell)}/sim/{check_id('robot', robot)}/joints"
+
+
+def sim_ground_truth(cell: str, sim: str) -> str:
+    """`cobotgear/{cell}/sim/{sim}/ground_truth`: GroundTruthReport of one sim instance."""
+    return f"{ROOT}/{check_id('cell', cell)}/sim/{check_id('sim', sim)}/ground_truth"
+
+
 # --- wildcards, for subscribers only -----------------------------------------------------------
 
 
@@ -109,6 +127,9 @@ BUILDERS: dict[str, Callable[..., str]] = {
     "robot_goal": robot_goal,
     "control_telemetry": control_telemetry,
     "alive": alive,
+    "sim_joint_cmd": sim_joint_cmd,
+    "sim_joints": sim_joints,
+    "sim_ground_truth": sim_ground_truth,
 }
 
 
@@ -128,6 +149,9 @@ _LAYOUTS: dict[str, tuple[tuple[str | None, ...], tuple[str, ...]]] = {
     "robot_goal": (("robot", None, "goal"), ("robot",)),
     "control_telemetry": (("robot", None, "telemetry", "control"), ("robot",)),
     "alive": (("alive", None, None), ("service", "instance")),
+    "sim_joint_cmd": (("sim", None, "joint_cmd"), ("robot",)),
+    "sim_joints": (("sim", None, "joints"), ("robot",)),
+    "sim_ground_truth": (("sim", None, "ground_truth"), ("sim",)),
 }
 
 

@@ -44,6 +44,7 @@ QUAT_NORM_TOL = 1e-3              # allowed | |q| - 1 | of a unit quaternion
 MAX_TEXT_CHARS = 256              # free-text fields: source, reason, task
 MAX_UINT64 = 2**64 - 1            # largest msgpack integer
 MAX_PAYLOAD_BYTES = 64 * 1024     # larger payloads are rejected before unpacking
+MAX_LIST_ENTRIES = 64             # variable-length lists (GroundTruthReport): at most this many
 
 MODES = ("position", "avoid_imminent", "avoid", "freedrive", "protective_stop")
 ModeName = Literal["position", "avoid_imminent", "avoid", "freedrive", "protective_stop"]
@@ -455,9 +456,178 @@ class ControlTelemetry(_Message):
     t_ns: int = _f(_uint, 0)
 
 
-Message = HandPose | RobotState | Mode | JointVelocityCommand | Goal | ControlTelemetry
+# --- the simulator's streams: services/sim <-> robot_io's sim backend, and ground truth ---------
+# They stand in for the wire between robot_io and a robot's controller box (RTDE on a real UR10),
+# so nothing but the sim service and robot_io's sim backend publishes or reads SimCommand and
+# SimJoints. GroundTruthReport is for scoring experiments and benchmarks, never for control.
+
+
+def _list_of(item: Callable[[str, Any], Any], what: str) -> Callable[[str, Any], tuple[Any, ...]]:
+    """Check for a list of at most MAX_LIST_ENTRIES entries, each passing `item`, kept as a tuple.
+
+    A NaN or ±inf entry is reported as `non_finite` whatever the entry should be, so a client
+    that sends NaN is told so rather than that a float is the wrong type.
+    """
+
+    def check(where: str, v: Any) -> tuple[Any, ...]:
+        if type(v) is not tuple and type(v) is not list:
+            if isinstance(v, np.ndarray) and v.ndim == 1:
+                v = v.tolist()
+            else:
+                raise _bad("wrong_type", where, v, f"a list of {what}")
+        if len(v) > MAX_LIST_ENTRIES:
+            raise _bad("out_of_range", where, v, f"at most {MAX_LIST_ENTRIES} entries, "
+                                                 f"got {len(v)}")
+        out = []
+        for i, x in enumerate(v):
+            if type(x) is float and not math.isfinite(x):
+                raise _bad("non_finite", f"{where}[{i}]", x, f"{what}, not a non-finite number")
+            out.append(item(f"{where}[{i}]", x))
+        return tuple(out)
+
+    return check
+
+
+def _signed_distance(where: str, v: Any) -> float:
+    """A signed distance, m: finite, |x| <= MAX_ABS_POSITION_M (negative = penetration)."""
+    x = v if type(v) is float else _number(where, v)
+    if not -MAX_ABS_POSITION_M <= x <= MAX_ABS_POSITION_M:
+        raise _bounded(where, x, MAX_ABS_POSITION_M, "m")
+    return x
+
+
+def _id_or_empty(where: str, v: Any) -> str:
+    """An id, or "" for none."""
+    return v if type(v) is str and v == "" else _id(where, v)
+
+
+def _depth(where: str, v: Any) -> float:
+    """A penetration depth, m: finite, in [0, MAX_ABS_POSITION_M]."""
+    x = v if type(v) is float else _number(where, v)
+    if not 0.0 <= x <= MAX_ABS_POSITION_M:
+        raise _bad("non_finite" if not math.isfinite(x) else "out_of_range", where, v,
+                   f"a finite depth in [0, {MAX_ABS_POSITION_M:g}] m")
+    return x
+
+
+def _contact(where: str, v: Any) -> tuple[str, str, str, float]:
+    """[hand, robot, link, depth_m]: three ids and a depth."""
+    if (type(v) is not tuple and type(v) is not list) or len(v) != 4:
+        raise _bad("wrong_type", where, v, "a list [hand, robot, link, depth_m]")
+    hand, robot, link, depth = v
+    return (_id(f"{where}.hand", hand), _id(f"{where}.robot", robot), _id(f"{where}.link", link),
+            _depth(f"{where}.depth_m", depth))
+
+
+_ids = _list_of(_id, "ids")
+_ids_or_empty = _list_of(_id_or_empty, "ids or \"\"")
+_signed_distances = _list_of(_signed_distance, "signed distances in m")
+_contacts = _list_of(_contact, "[hand, robot, link, depth_m] entries")
+
+
+@dataclass(frozen=True)
+class SimCommand(_Message):
+    """What robot_io's sim backend sends a simulated robot's controller (the speedj of RTDE).
+
+    robot:     robot id.
+    dq:        joint velocity set-point base → wrist 3, rad/s; each |dq| <= 10 (the sim clamps to
+               the URDF limits). Held until the next SimCommand, for at most the sim's
+               command timeout; ignored while `freedrive` is true.
+    freedrive: true puts the arm in free-drive (compliant, gravity compensated); false (the
+               default) keeps or puts it back under velocity servo.
+    seq, t_ns: as in every message.
+    """
+
+    SCHEMA: ClassVar[str] = "cobotgear.SimCommand/1"
+    KEY_KIND: ClassVar[str] = "sim_joint_cmd"
+    PUBLISHER: ClassVar[tuple[str, ...]] = ("robot",)
+
+    robot: str = _f(_id)
+    dq: Vec6 = _f(_joint_vel6)
+    freedrive: bool = _f(_bool, False)
+    seq: int = _f(_uint, 0)
+    t_ns: int = _f(_uint, 0)
+
+
+@dataclass(frozen=True)
+class SimJoints(_Message):
+    """Joint state of one simulated robot after a physics step, published every step.
+
+    robot:   robot id.
+    q:       joint angles base → wrist 3, rad; each |q| <= 4π.
+    dq:      joint velocities, rad/s; each |dq| <= 10.
+    t_sim_s: simulation time of the state, s, >= 0 (finite).
+    seq, t_ns: as in every message.
+    """
+
+    SCHEMA: ClassVar[str] = "cobotgear.SimJoints/1"
+    KEY_KIND: ClassVar[str] = "sim_joints"
+    PUBLISHER: ClassVar[tuple[str, ...]] = ("robot",)
+
+    robot: str = _f(_id)
+    q: Vec6 = _f(_joints6)
+    dq: Vec6 = _f(_joint_vel6)
+    t_sim_s: float = _f(_non_negative, 0.0)
+    seq: int = _f(_uint, 0)
+    t_ns: int = _f(_uint, 0)
+
+
+@dataclass(frozen=True)
+class GroundTruthReport(_Message):
+    """Exact hand–robot geometry in the simulated cell, for scoring only (never for control).
+
+    sim:            id of the sim instance that computed it (the key's id).
+    hands:          hand ids, in the cell's order; at most 64, unique.
+    min_distance_m: per hand, min over every robot's links of the signed distance from the hand
+                    sphere's surface to the link's collision hull, m; negative = penetration;
+                    capped at the sim's distance horizon; |x| <= 100.
+    nearest_robot:  per hand, robot id of that minimum; "" when nothing is within the horizon.
+    nearest_link:   per hand, link name of that minimum (`wrist_3_link`, ...); "" likewise.
+    contacts:       every penetrating (hand, link) pair, deepest first, as [hand, robot, link,
+                    depth_m] with depth_m >= 0; at most 64 (the deepest are kept).
+    t_sim_s:        simulation time of the state, s, >= 0.
+    seq, t_ns: as in every message.
+
+    The constructor also checks that the per-hand lists have one entry per hand and that every
+    contact's hand is in `hands`. `decode` checks each field on its own and cannot compare
+    fields, so a reader of another publisher's report should not rely on equal lengths.
+    """
+
+    SCHEMA: ClassVar[str] = "cobotgear.GroundTruthReport/1"
+    KEY_KIND: ClassVar[str] = "sim_ground_truth"
+    PUBLISHER: ClassVar[tuple[str, ...]] = ("sim",)
+
+    sim: str = _f(_id)
+    hands: tuple[str, ...] = _f(_ids)
+    min_distance_m: tuple[float, ...] = _f(_signed_distances)
+    nearest_robot: tuple[str, ...] = _f(_ids_or_empty)
+    nearest_link: tuple[str, ...] = _f(_ids_or_empty)
+    contacts: tuple[tuple[str, str, str, float], ...] = _f(_contacts, ())
+    t_sim_s: float = _f(_non_negative, 0.0)
+    seq: int = _f(_uint, 0)
+    t_ns: int = _f(_uint, 0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        n = len(self.hands)
+        if len(set(self.hands)) != n:
+            raise _bad("out_of_range", "GroundTruthReport.hands", self.hands, "unique hand ids")
+        for name in ("min_distance_m", "nearest_robot", "nearest_link"):
+            value = getattr(self, name)
+            if len(value) != n:
+                raise _bad("wrong_type", f"GroundTruthReport.{name}", value,
+                           f"one entry per hand ({n})")
+        for i, c in enumerate(self.contacts):
+            if c[0] not in self.hands:
+                raise _bad("out_of_range", f"GroundTruthReport.contacts[{i}].hand", c[0],
+                           f"one of hands {self.hands}")
+
+
+Message = (HandPose | RobotState | Mode | JointVelocityCommand | Goal | ControlTelemetry
+           | SimCommand | SimJoints | GroundTruthReport)
 MESSAGE_TYPES: tuple[type[_Message], ...] = (HandPose, RobotState, Mode, JointVelocityCommand, Goal,
-                                             ControlTelemetry)
+                                             ControlTelemetry, SimCommand, SimJoints,
+                                             GroundTruthReport)
 T = TypeVar("T", bound=_Message)
 
 

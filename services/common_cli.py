@@ -18,7 +18,8 @@ def add_common(p: argparse.ArgumentParser) -> None:
                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on (repeatable)")
-    g.add_argument("--zenoh-mode", choices=["peer", "client"], default="peer")
+    g.add_argument("--mode", dest="zenoh_mode", choices=["peer", "client"], default="peer",
+                   help="Zenoh session mode (default peer)")
     g.add_argument("--zenoh-config", default=None, help="a zenoh JSON5 config file (TLS, ACL)")
     g.add_argument("--log-level", default="INFO")
 
@@ -33,5 +34,24 @@ def cell_from_args(args: argparse.Namespace) -> CellConfig:
                             cell=args.cell or "cell0")
 
 
-def zenoh_from_args(args: argparse.Namespace) -> ZenohConfig:
-    return ZenohConfig(args.zenoh_mode, tuple(args.connect), tuple(args.listen), args.zenoh_config)
+def zenoh_from_args(args: argparse.Namespace, cell: CellConfig | None = None) -> ZenohConfig:
+    """The session config; with neither --connect nor --listen, connect to the cell's endpoint."""
+    connect = tuple(args.connect)
+    if not connect and not args.listen:
+        connect = ((cell or cell_from_args(args)).endpoint,)
+    return ZenohConfig(args.zenoh_mode, connect, tuple(args.listen), args.zenoh_config)
+
+
+def run_module(register, default: str, argv: list[str]) -> int:
+    """`python -m services.<name> [options]`: the `cobotgear <name>` subcommand on its own.
+
+    A first argument naming another subcommand of the same module (e.g. `record` in the
+    tracker's) selects it; otherwise `default` is implied.
+    """
+    parser = argparse.ArgumentParser(prog=f"python -m services.{default}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    if not argv or argv[0] not in sub.choices:
+        argv = [default, *argv]
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)

@@ -27,6 +27,9 @@ from common.messages import (
     Mode,
     Receiver,
     RobotState,
+    SimCommand,
+    SimJoints,
+    GroundTruthReport,
     Stamped,
     decode,
     encode,
@@ -46,6 +49,12 @@ VALID = [
     Goal("robot0", (0.6, 0.2, 0.4), (0.0, 0.1, 0.0), task="triangle", index=2, seq=1),
     Goal("robot0", (0.6, 0.2, 0.4)),
     ControlTelemetry("robot0", "avoid", (0.1, 0.0, 0.0), (0.0, 2.5, -1.0), 0.13, 7.2, seq=4),
+    SimCommand("robot0", (0.0, 0.1, -0.1, 0.0, 0.0, 0.0), False, seq=12),
+    SimJoints("robot0", (0.0, -1.57, 1.57, -1.57, -1.57, 0.0), (0.1, 0.0, -0.1, 0.0, 0.0, 0.2), 1.25,
+              seq=9),
+    # Empty: the generic tests here take every list field for a list of floats (tests with hands
+    # and contacts are in tests/test_sim_messages.py).
+    GroundTruthReport("sim0", (), (), (), (), (), 0.5, seq=1),
 ]
 ONE_OF_EACH = {type(m): m for m in VALID}
 IDS = [f"{type(m).__name__}-{i}" for i, m in enumerate(VALID)]

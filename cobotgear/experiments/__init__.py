@@ -5,16 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from tqdm import tqdm
-
-from cobotgear.experiments import plots
-from cobotgear.experiments.runner import RunResult, run
-from cobotgear.experiments.scenarios import EXPERIMENTS, Scenario
-
-NAMES = tuple(EXPERIMENTS)
+NAMES = ("theta", "dat", "triangle", "pickplace")
 
 
-def _plot(name: str, runs: list[RunResult], out: Path) -> Path:
+def _plot(name: str, runs: list, out: Path) -> Path:
+    # Imported here so that importing the scenarios (e.g. a tracker's scripted paths) stays light.
+    from cobotgear.experiments import plots
+
     path = out / f"{name}.png"
     if name == "theta":
         plots.xy_paths(runs, "theta_obs_deg", "Experiment 1: TCP path vs θOBS (dAT 0.2 m)", path)
@@ -29,6 +26,11 @@ def _plot(name: str, runs: list[RunResult], out: Path) -> Path:
 
 def run_experiments(names: list[str], out: Path, progress: bool = True) -> dict:
     """Run the named experiments, write `<name>.png` and `metrics.json` into `out`."""
+    from tqdm import tqdm
+
+    from cobotgear.experiments.runner import run
+    from cobotgear.experiments.scenarios import EXPERIMENTS, Scenario
+
     out.mkdir(parents=True, exist_ok=True)
     plan: dict[str, list[Scenario]] = {n: EXPERIMENTS[n]() for n in names}
     total = sum(int(round(s.max_duration_s / s.control.dt_s)) for ss in plan.values() for s in ss)

@@ -1,9 +1,8 @@
-import argparse
+"""`python -m services.controller [options]`: the same as `cobotgear controller [options]`."""
+
 import sys
 
 from services.controller.cli import register
+from services.common_cli import run_module
 
-parser = argparse.ArgumentParser(prog="python -m services.controller")
-register(parser.add_subparsers(dest="command", required=True))
-args = parser.parse_args(["controller", *sys.argv[1:]])
-sys.exit(args.func(args))
+sys.exit(run_module(register, "controller", sys.argv[1:]))

@@ -40,6 +40,8 @@ class ControllerConfig:
     hand_stale_s: float = 0.050       # a seen hand silent this long: command zero
     telemetry_hz: float = 50.0        # ControlTelemetry rate per robot
     goal_hz: float = 10.0             # Goal republish rate (also sent on every change)
+    react_radius_m: float = 0.6       # a new sample of a hand this close to the TCP is acted on
+                                      # at once; farther hands wait for the next robot state
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
 
     def __post_init__(self) -> None:
@@ -48,6 +50,7 @@ class ControllerConfig:
             check_range(self, name, 0.0, 10.0, "s", lo_open=True)
         check_range(self, "telemetry_hz", 0.0, 1000.0, "Hz")
         check_range(self, "goal_hz", 0.0, 1000.0, "Hz", lo_open=True)
+        check_range(self, "react_radius_m", 0.0, 10.0, "m")
         if self.task not in ("triangle", "pickplace", "idle") and not Path(self.task).is_file():
             raise ValueError(f"ControllerConfig.task = {self.task!r}: must be triangle, pickplace, "
                              f"idle or an existing task file")
@@ -141,10 +144,14 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
             wake.clear()
             now = time.monotonic_ns()
             hand_snapshot = hands.all()
-            newest_hand = max((s.msg.t_ns for s in hand_snapshot.values()), default=0)
             for name, r in robots.items():
                 state = states.get(name)
-                seen = (state.msg.seq if state is not None else -1, newest_hand)
+                near = 0
+                if state is not None:
+                    p_tcp = state.msg.tcp_p
+                    near = max((s.msg.t_ns for s in hand_snapshot.values()
+                                if math.dist(s.msg.p, p_tcp) < cfg.react_radius_m), default=0)
+                seen = (state.msg.seq if state is not None else -1, near)
                 if seen == r.seen and now - r.last_cmd_ns < period_ns:
                     continue
                 r.seen, r.last_cmd_ns = seen, now

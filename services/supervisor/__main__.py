@@ -1,9 +1,8 @@
-import argparse
+"""`python -m services.supervisor [options]`: the same as `cobotgear supervisor [options]`."""
+
 import sys
 
 from services.supervisor.cli import register
+from services.common_cli import run_module
 
-parser = argparse.ArgumentParser(prog="python -m services.supervisor")
-register(parser.add_subparsers(dest="command", required=True))
-args = parser.parse_args(["supervisor", *sys.argv[1:]])
-sys.exit(args.func(args))
+sys.exit(run_module(register, "supervisor", sys.argv[1:]))

@@ -1,0 +1,8 @@
+"""`python -m services.robot_io [options]`: the same as `cobotgear robot_io [options]`."""
+
+import sys
+
+from services.common_cli import run_module
+from services.robot_io.cli import register
+
+sys.exit(run_module(register, "robot_io", sys.argv[1:]))

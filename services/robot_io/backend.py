@@ -1,0 +1,127 @@
+"""What robot_io drives: a robot's controller, behind four methods (LeRobot's `Robot` shape).
+
+A backend owns the link to one robot's controller box. `connect` opens it; `get_observation`
+returns the latest joint sample (or None before the first), stamped with its local arrival time;
+`send_action` hands a joint-velocity set-point (or free-drive) to the controller and returns what
+was actually sent; `disconnect` closes the link. The service decides *what* to send (validation,
+watchdog, staleness); a backend only says it to the controller, clipping to the arm's limits as a
+last guard.
+
+`SimBackend` talks to the sim service over the sim keys (docs/wire-protocol.md, "Simulator").
+A UR RTDE backend (speedj / freedrive_mode over RTDE) fits the same interface; it is not written.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import zenoh
+
+from common import keys
+from common.cell import CellConfig
+from common.config import UR10_DQ_LIMIT_RAD_S
+from common.messages import SimCommand, SimJoints, encode
+from common.robot_model import finite_array
+from services.runtime import Latest
+
+BACKENDS = ("sim",)
+_DQ_LIMIT = np.array(UR10_DQ_LIMIT_RAD_S)
+_ZERO6 = np.zeros(6)
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """The latest joint sample of one robot."""
+
+    q_rad: np.ndarray       # (6,) joint angles base → wrist 3
+    dq_rad_s: np.ndarray    # (6,) joint velocities
+    arrival_ns: int         # local time.monotonic_ns() when it arrived; staleness is judged by it
+
+
+class Backend(Protocol):
+    def connect(self) -> None: ...
+
+    def get_observation(self) -> Observation | None: ...
+
+    def send_action(self, dq_rad_s: np.ndarray, freedrive: bool) -> np.ndarray:
+        """Send a joint-velocity set-point, rad/s (ignored when `freedrive`); return what was
+        sent."""
+        ...
+
+    def disconnect(self) -> None: ...
+
+
+class SimBackend:
+    """One robot of the sim service: SimJoints in, SimCommand out.
+
+    `wake` (optional) is set whenever a new SimJoints sample arrives, so the service loop can
+    run at the robot's rate without polling.
+    """
+
+    def __init__(self, session: zenoh.Session, cell: CellConfig, robot: str,
+                 wake: threading.Event | None = None,
+                 logger: logging.Logger | None = None) -> None:
+        cell.robot(robot)  # ValueError if the cell has no such robot
+        self._session = session
+        self._cell = cell.cell
+        self._robot = robot
+        self._log = logger or logging.getLogger("cobotgear.robot_io.sim_backend")
+        self._joints = Latest(SimJoints, f"robot_io.{robot}.sim_joints", self._log, event=wake)
+        self._sub: zenoh.Subscriber | None = None
+        self._pub: zenoh.Publisher | None = None
+        self._seq = itertools.count()
+        self._obs: Observation | None = None
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """Joint samples rejected by the decoder, by reason."""
+        return dict(self._joints.receiver.rejected)
+
+    def connect(self) -> None:
+        self._sub = self._session.declare_subscriber(keys.sim_joints(self._cell, self._robot),
+                                                     self._joints.callback)
+        self._pub = self._session.declare_publisher(keys.sim_joint_cmd(self._cell, self._robot),
+                                                    express=True)
+
+    def get_observation(self) -> Observation | None:
+        stamped = self._joints.get(self._robot)
+        if stamped is None:
+            return None
+        if self._obs is None or self._obs.arrival_ns != stamped.arrival_ns:
+            msg = stamped.msg
+            self._obs = Observation(np.array(msg.q), np.array(msg.dq), stamped.arrival_ns)
+        return self._obs
+
+    def send_action(self, dq_rad_s: np.ndarray, freedrive: bool) -> np.ndarray:
+        if self._pub is None:
+            raise RuntimeError(f"SimBackend({self._robot!r}).send_action before connect()")
+        if freedrive:
+            sent = _ZERO6
+        else:
+            dq = finite_array(f"send_action({self._robot!r}) dq_rad_s", dq_rad_s, (6,))
+            sent = np.clip(dq, -_DQ_LIMIT, _DQ_LIMIT)
+        msg = SimCommand(self._robot, tuple(sent.tolist()), bool(freedrive), seq=next(self._seq),
+                         t_ns=time.time_ns())
+        self._pub.put(encode(msg))
+        return sent
+
+    def disconnect(self) -> None:
+        for entity in (self._sub, self._pub):
+            if entity is not None:
+                entity.undeclare()
+        self._sub = self._pub = None
+
+
+def make_backend(name: str, session: zenoh.Session, cell: CellConfig, robot: str,
+                 wake: threading.Event | None = None,
+                 logger: logging.Logger | None = None) -> Backend:
+    """The backend called `name` (one of BACKENDS) for `robot`."""
+    if name == "sim":
+        return SimBackend(session, cell, robot, wake, logger)
+    raise ValueError(f"unknown backend {name!r}: must be one of {', '.join(BACKENDS)}")

@@ -1,0 +1,48 @@
+"""`cobotgear robot_io`: one robot's link to its controller (argument parsing only)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub) -> None:
+    from services.common_cli import add_common
+    from services.robot_io.backend import BACKENDS
+    from services.robot_io.service import RobotIOConfig
+
+    d = RobotIOConfig.__dataclass_fields__
+    p = sub.add_parser("robot_io", help="one robot's link to its controller: checks and forwards "
+                                        "commands, publishes RobotState")
+    add_common(p)
+    p.add_argument("--robot", default=d["robot"].default, help="robot id (default %(default)s)")
+    p.add_argument("--backend", choices=BACKENDS, default=d["backend"].default,
+                   help="the robot's controller (default %(default)s)")
+    p.add_argument("--watchdog-s", type=float, default=d["watchdog_s"].default,
+                   help="zero velocity after this long without a fresh command (default "
+                        "%(default)s)")
+    p.add_argument("--observation-stale-s", type=float, default=d["observation_stale_s"].default,
+                   help="zero velocity and no RobotState after this long without a joint sample "
+                        "(default %(default)s)")
+    p.add_argument("--stats-out", metavar="JSON",
+                   help="write command latencies and periods here at shutdown")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.common_cli import cell_from_args, zenoh_from_args
+    from services.robot_io.service import RobotIOConfig, main
+    from services.runtime import setup_logging
+
+    try:
+        cell = cell_from_args(args)
+        cfg = RobotIOConfig(cell=cell, robot=args.robot, backend=args.backend,
+                            watchdog_s=args.watchdog_s,
+                            observation_stale_s=args.observation_stale_s,
+                            zenoh=zenoh_from_args(args, cell), stats_out=args.stats_out)
+    except (ValueError, OSError) as exc:
+        print(f"cobotgear robot_io: error: {exc}", file=sys.stderr)
+        return 2
+    setup_logging("robot_io", args.log_level)
+    main(cfg)
+    return 0

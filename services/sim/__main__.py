@@ -1,0 +1,8 @@
+"""`python -m services.sim [options]`: the same as `cobotgear sim [options]`."""
+
+import sys
+
+from services.common_cli import run_module
+from services.sim.cli import register
+
+sys.exit(run_module(register, "sim", sys.argv[1:]))

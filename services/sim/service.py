@@ -1,0 +1,325 @@
+"""The sim service: MuJoCo standing in for the controller box of every robot in the cell.
+
+One `CellSim` with every robot of the cell and one sphere per hand, stepped in real time at
+`sim.timestep_s` against a monotonic deadline. Before each step every robot gets its latest
+SimCommand (joint velocity, or free-drive); a robot with no SimCommand for `command_timeout_s`
+is held at zero velocity, as a UR controller does when speedj stops arriving (robot_io's own
+watchdog is the primary one, this is the controller's). Each hand is placed where its latest
+HandPose puts it and parked when it has had none for `hand_timeout_s`. After each step the
+service publishes every robot's SimJoints; at `ground_truth_hz` it publishes a
+GroundTruthReport and logs contacts as they start and end.
+
+A loop a little late catches up by stepping without sleeping; one more than `max_lag_steps`
+behind drops the backlog instead (the simulation then lags the wall clock rather than racing)
+and counts an overrun. The first overrun is logged; the next are counted until
+`overrun_quiet_s` passes without one, which is logged as being back in real time.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from common import keys
+from common.cell import CellConfig, RobotSpec
+from common.config import check_range, check_vector
+from common.messages import (MAX_LIST_ENTRIES, DecodeError, GroundTruthReport, HandPose, Receiver,
+                             SimCommand, SimJoints, Stamped, encode)
+from common.robot_model import R_TOOL_DOWN, UR10Model, inverse_kinematics
+from services.runtime import (ZenohConfig, declare_alive, open_session, setup_logging,
+                              stop_on_signals)
+from services.sim.world import CellSim, GroundTruth, RobotPlacement, SimConfig
+
+SERVICE = "sim"
+ZERO6 = np.zeros(6)
+
+
+@dataclass(frozen=True)
+class SimServiceConfig:
+    cell: CellConfig
+    sim: SimConfig = field(default_factory=SimConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    ground_truth_hz: float = 100.0          # GroundTruthReport rate (every k-th step)
+    hand_timeout_s: float = 0.5             # no HandPose for this long → the hand is parked
+    command_timeout_s: float = 0.1          # no SimCommand for this long → zero velocity
+    # each robot's TCP at start, in its own base frame, tool pointing down
+    start_p_base_m: tuple[float, float, float] = (0.35, 0.55, 0.45)
+    sim_id: str = "sim0"                    # liveliness instance and ground-truth key id
+    max_lag_steps: int = 5                  # further behind than this → drop the backlog
+    overrun_quiet_s: float = 1.0            # back in real time after this long without overrun
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.cell, CellConfig):
+            raise ValueError(f"SimServiceConfig.cell = {self.cell!r}: must be a CellConfig")
+        if not isinstance(self.sim, SimConfig):
+            raise ValueError(f"SimServiceConfig.sim = {self.sim!r}: must be a SimConfig")
+        if not isinstance(self.zenoh, ZenohConfig):
+            raise ValueError(f"SimServiceConfig.zenoh = {self.zenoh!r}: must be a ZenohConfig")
+        step_hz = 1.0 / self.sim.timestep_s
+        check_range(self, "ground_truth_hz", 0.0, step_hz, "Hz (at most one report per step)",
+                    lo_open=True)
+        check_range(self, "hand_timeout_s", 0.0, 10.0, "s", lo_open=True)
+        check_range(self, "command_timeout_s", 0.0, 1.0, "s", lo_open=True)
+        check_vector(self, "start_p_base_m", 3, -1.3, 1.3, "m")
+        keys.check_id("sim", self.sim_id)
+        if type(self.max_lag_steps) is not int or not 1 <= self.max_lag_steps <= 1000:
+            raise ValueError(f"SimServiceConfig.max_lag_steps = {self.max_lag_steps!r}: must be "
+                             f"an int in [1, 1000] steps")
+        check_range(self, "overrun_quiet_s", 0.0, 60.0, "s", lo_open=True)
+        for r in self.cell.robots:
+            try:
+                RobotPlacement(r.name, r.p_cell_base_m, r.yaw_rad)
+            except ValueError as exc:
+                raise ValueError(f"SimServiceConfig.cell: robot {r.name!r} cannot be simulated: "
+                                 f"{exc}") from None
+        if len(self.cell.hands) > 16:
+            raise ValueError(f"SimServiceConfig.cell.hands: {len(self.cell.hands)} hands, the sim "
+                             f"takes at most 16")
+
+
+def start_q(robot: RobotSpec, p_base_tcp_m: tuple[float, float, float]) -> np.ndarray:
+    """Joint angles putting `robot`'s TCP at `p_base_tcp_m` (its base frame), tool down."""
+    model = UR10Model(robot.p_cell_base_m, robot.yaw_rad)
+    p_cell_tcp = model.p_cell_base + model.R_cell_base @ np.asarray(p_base_tcp_m, dtype=float)
+    try:
+        return inverse_kinematics(model, p_cell_tcp, model.R_cell_base @ R_TOOL_DOWN)
+    except ValueError:
+        raise ValueError(f"SimServiceConfig.start_p_base_m = {p_base_tcp_m!r}: out of reach of "
+                         f"{robot.name} with the tool down") from None
+
+
+def ground_truth_report(sim_id: str, hands: tuple[str, ...], gt: GroundTruth, seq: int,
+                        t_ns: int) -> GroundTruthReport:
+    """The wire form of `gt`: hand indices become ids, the deepest MAX_LIST_ENTRIES contacts."""
+    contacts = sorted(gt.contacts, key=lambda c: -c.depth_m)[:MAX_LIST_ENTRIES]
+    return GroundTruthReport(
+        sim_id, hands, tuple(gt.min_distance_m.tolist()), tuple(r for r, _ in gt.nearest),
+        tuple(link for _, link in gt.nearest),
+        tuple((hands[c.hand], c.robot, c.link, c.depth_m) for c in contacts), max(gt.t_s, 0.0),
+        seq=seq, t_ns=t_ns)
+
+
+class _Inbox:
+    """A subscription that the loop drains once per step, keeping the latest sample per id.
+
+    Why not `runtime.Latest`: the sim takes in thousands of samples a second (every robot's
+    SimCommand at 500 Hz, every hand's HandPose) and its loop runs every step anyway. Queued in
+    zenoh's own ring (no Python, no GIL handoff per sample) and decoded here, they cost less:
+    with 4 robots and 8 hands the service went from about 52 % to 46 % of a core, 1 robot and
+    1 hand from 26 % to 16 %. The price is the stamp: `arrival_ns` is when the loop drained the
+    sample, at most one step after it arrived; the timeouts it is judged by are 50-250 steps.
+    Samples whose id is not in `ids` are counted in `unknown` (at most 64 ids) and dropped.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, cls: type, name: str, ids: set[str],
+                 capacity: int, log: logging.Logger) -> None:
+        self.receiver = Receiver(cls, name, log)
+        self.latest: dict[str, Stamped] = {}
+        self.unknown: Counter[str] = Counter()
+        self._ids = ids
+        self._id_field = cls.PUBLISHER[0]
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+
+    def drain(self, now_ns: int) -> None:
+        while (sample := self._sub.try_recv()) is not None:
+            try:
+                payload, key = sample.payload.to_bytes(), str(sample.key_expr)
+            except Exception:  # noqa: BLE001 - a broken sample must never stop the loop
+                self.receiver.rejected["unreadable_sample"] += 1
+                continue
+            msg = self.receiver.accept(payload, now_ns, key=key)
+            if msg is None:
+                continue
+            ident = getattr(msg, self._id_field)
+            if ident in self._ids:
+                self.latest[ident] = Stamped(msg, now_ns)
+            elif ident in self.unknown or len(self.unknown) < MAX_LIST_ENTRIES:
+                self.unknown[ident] += 1
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+class _Robot:
+    """One simulated controller box: its command stream and what it is doing."""
+
+    def __init__(self, name: str, commands: _Inbox, pub) -> None:
+        self.name = name
+        self.commands = commands
+        self.pub = pub
+        self.applied_ns = -1        # arrival time of the SimCommand last applied
+        self.holding = True         # held at zero for want of a fresh SimCommand
+        self.seq = 0
+
+
+def main(cfg: SimServiceConfig, stop: threading.Event | None = None) -> None:
+    log = setup_logging(SERVICE)
+    stop = stop if stop is not None else stop_on_signals()
+    cell = cfg.cell.cell
+    hands = cfg.cell.hands
+    hand_index = {h: i for i, h in enumerate(hands)}
+    sim = CellSim(cfg.sim, [RobotPlacement(r.name, r.p_cell_base_m, r.yaw_rad)
+                            for r in cfg.cell.robots], len(hands))
+    sim.reset({r.name: start_q(r, cfg.start_p_base_m) for r in cfg.cell.robots})
+
+    period_ns = round(cfg.sim.timestep_s * 1e9)
+    max_lag_ns = cfg.max_lag_steps * period_ns
+    cmd_timeout_ns = round(cfg.command_timeout_s * 1e9)
+    hand_timeout_ns = round(cfg.hand_timeout_s * 1e9)
+    gt_every = max(1, round(1.0 / (cfg.ground_truth_hz * cfg.sim.timestep_s)))
+
+    quiet_ns = round(cfg.overrun_quiet_s * 1e9)
+    placed_ns = [-1] * len(hands)         # arrival time of the pose each hand is placed at
+    placed = [False] * len(hands)
+    logged_unknown: set[str] = set()
+
+    with open_session(cfg.zenoh) as session, declare_alive(session, cell, SERVICE, cfg.sim_id), \
+            session.declare_publisher(keys.sim_ground_truth(cell, cfg.sim_id)) as gt_pub:
+        # a few samples per hand between two drains; beyond that the oldest go (latest wins)
+        hand_poses = _Inbox(session, keys.all_hand_poses(cell), HandPose, "sim.hands",
+                            set(hands), max(16, 4 * len(hands)), log)
+        inboxes = [hand_poses]
+        robots: list[_Robot] = []
+        for spec in cfg.cell.robots:
+            commands = _Inbox(session, keys.sim_joint_cmd(cell, spec.name), SimCommand,
+                              f"sim.{spec.name}.commands", {spec.name}, 4, log)
+            inboxes.append(commands)
+            robots.append(_Robot(spec.name, commands,
+                                 session.declare_publisher(keys.sim_joints(cell, spec.name),
+                                                           express=True)))
+        log.info("simulating %s: robots %s, hands %s; step %g ms, ground truth at %g Hz",
+                 cell, ", ".join(r.name for r in robots), ", ".join(hands) or "none",
+                 cfg.sim.timestep_s * 1e3, 1.0 / (gt_every * cfg.sim.timestep_s))
+        steps = overruns = dropped = gt_seq = bad_joints = 0
+        behind = False
+        last_overrun_ns = episode_overruns = episode_dropped = 0
+        touching: set[tuple[str, str]] = set()
+        t0_ns = next_ns = time.monotonic_ns()
+        try:
+            while not stop.is_set():
+                now_ns = time.monotonic_ns()
+                if now_ns < next_ns:
+                    time.sleep((next_ns - now_ns) * 1e-9)
+                    continue
+                if now_ns - next_ns > max_lag_ns:
+                    lost = (now_ns - next_ns) // period_ns
+                    dropped += lost
+                    overruns += 1
+                    next_ns = last_overrun_ns = now_ns
+                    if not behind:
+                        behind = True
+                        episode_overruns, episode_dropped = overruns - 1, dropped - lost
+                        log.warning("falling behind real time: dropped %d steps (%.1f ms); "
+                                    "further overruns are counted", lost, lost * period_ns / 1e6)
+                elif behind and now_ns - last_overrun_ns > quiet_ns:
+                    behind = False
+                    log.info("back in real time: %d overruns, %d steps dropped",
+                             overruns - episode_overruns, dropped - episode_dropped)
+
+                for inbox in inboxes:
+                    inbox.drain(now_ns)
+                for r in robots:
+                    _apply_command(sim, r, now_ns, cmd_timeout_ns, log)
+                for i, hand in enumerate(hands):
+                    pose = hand_poses.latest.get(hand)
+                    if pose is not None and pose.arrival_ns != placed_ns[i]:
+                        placed_ns[i] = pose.arrival_ns
+                        sim.place_hand(i, pose.msg.p)
+                        if not placed[i]:
+                            placed[i] = True
+                            log.info("%s placed from its HandPose", hand)
+                    elif placed[i] and now_ns - placed_ns[i] > hand_timeout_ns:
+                        placed[i] = False
+                        sim.place_hand(i, None)
+                        log.info("%s: no HandPose for %g s, parked", hand, cfg.hand_timeout_s)
+
+                sim.step()
+                steps += 1
+                t_sim_s = sim.t_s
+                t_ns = time.time_ns()
+                for r in robots:
+                    try:
+                        msg = SimJoints(r.name, tuple(sim.q(r.name).tolist()),
+                                        tuple(sim.dq(r.name).tolist()), t_sim_s, seq=r.seq,
+                                        t_ns=t_ns)
+                    except DecodeError as exc:  # e.g. a joint shoved beyond 10 rad/s
+                        if bad_joints == 0:
+                            log.warning("%s: state not publishable (%s)", r.name, exc)
+                        bad_joints += 1
+                        continue
+                    r.pub.put(encode(msg))
+                    r.seq += 1
+
+                if steps % gt_every == 0:
+                    report = ground_truth_report(cfg.sim_id, hands, sim.ground_truth(), gt_seq,
+                                                 t_ns)
+                    gt_pub.put(encode(report))
+                    gt_seq += 1
+                    touching = _log_contacts(report, touching, log)
+                    if len(hand_poses.unknown) > len(logged_unknown):
+                        for h in [h for h in hand_poses.unknown if h not in logged_unknown]:
+                            logged_unknown.add(h)
+                            log.warning("ignoring HandPose of %r: not a hand of the cell (%s)",
+                                        h, ", ".join(hands) or "none")
+                next_ns += period_ns
+        finally:
+            for r in robots:   # the controller boxes are left commanding zero
+                if sim.freedrive(r.name):
+                    sim.set_freedrive(r.name, False)
+                sim.command_velocity(r.name, ZERO6)
+            for inbox in inboxes:
+                inbox.undeclare()
+            for r in robots:
+                r.pub.undeclare()
+    wall_s = (time.monotonic_ns() - t0_ns) / 1e9
+    log.info("stopped: %d steps in %.1f s (%.1f Hz, sim time %.2f s); %d overruns, %d steps "
+             "dropped; unknown hands %s; rejected hand poses %s, commands %s", steps, wall_s,
+             steps / wall_s if wall_s > 0 else 0.0, sim.t_s, overruns, dropped,
+             dict(hand_poses.unknown) or "none", dict(hand_poses.receiver.rejected) or "none",
+             {r.name: dict(r.commands.receiver.rejected) for r in robots
+              if r.commands.receiver.rejected} or "none")
+
+
+def _apply_command(sim: CellSim, r: _Robot, now_ns: int, timeout_ns: int,
+                   log: logging.Logger) -> None:
+    """Give robot `r` its latest SimCommand, or zero velocity if it has none fresh."""
+    cmd = r.commands.latest.get(r.name)
+    fresh = cmd is not None and now_ns - cmd.arrival_ns <= timeout_ns
+    if fresh:
+        if cmd.arrival_ns != r.applied_ns:
+            r.applied_ns = cmd.arrival_ns
+            if cmd.msg.freedrive != sim.freedrive(r.name):
+                sim.set_freedrive(r.name, cmd.msg.freedrive)
+                log.info("%s: free-drive %s", r.name, "on" if cmd.msg.freedrive else "off")
+            if not cmd.msg.freedrive:
+                sim.command_velocity(r.name, cmd.msg.dq)
+        if r.holding:
+            r.holding = False
+            log.info("%s: commands arriving", r.name)
+    elif not r.holding:
+        r.holding = True
+        if sim.freedrive(r.name):
+            sim.set_freedrive(r.name, False)   # back under servo, at zero velocity
+        sim.command_velocity(r.name, ZERO6)
+        log.info("%s: no SimCommand for %g ms, holding zero velocity", r.name,
+                 timeout_ns / 1e6)
+
+
+def _log_contacts(report: GroundTruthReport, before: set[tuple[str, str]],
+                  log: logging.Logger) -> set[tuple[str, str]]:
+    """Log each (hand, robot) contact as it starts and ends; the set of contacts now."""
+    now = {(hand, robot) for hand, robot, _, _ in report.contacts}
+    started = now - before
+    for hand, robot, link, depth in report.contacts:   # deepest first: log the deepest link
+        if (hand, robot) in started:
+            started.discard((hand, robot))
+            log.info("contact: %s on %s %s, %.1f mm deep", hand, robot, link, depth * 1e3)
+    for hand, robot in sorted(before - now):
+        log.info("contact ended: %s and %s", hand, robot)
+    return now

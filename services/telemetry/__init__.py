@@ -1,0 +1,5 @@
+"""Telemetry: the whole cell in one rerun recording, logged off the control path (docs/telemetry.md)."""
+
+from services.telemetry.service import RERUN_MODES, TelemetryConfig, main
+
+__all__ = ["RERUN_MODES", "TelemetryConfig", "main"]

@@ -1,0 +1,8 @@
+"""`python -m services.telemetry [options]`: the same as `cobotgear telemetry [options]`."""
+
+import sys
+
+from services.telemetry.cli import register
+from services.common_cli import run_module
+
+sys.exit(run_module(register, "telemetry", sys.argv[1:]))

@@ -1,0 +1,145 @@
+"""The tracker: publishes one hand's HandPose at a fixed rate, from a source, through a predictor.
+
+Every period the loop reads the source at the current time, passes the observation through the
+`Predictor` (which bridges short losses with a constant-velocity prediction marked
+`tracked=false`) and publishes the result on `keys.hand_pose(cell, hand)`; when the predictor
+gives nothing the tracker is silent. A replay that is not looped ends the service once it and
+its prediction are over.
+"""
+
+from __future__ import annotations
+
+import statistics
+import threading
+import time
+from dataclasses import dataclass, field
+
+from common import keys
+from common.config import check_range, check_vector
+from common.messages import HandPose, encode
+from services.runtime import (RateStats, ZenohConfig, declare_alive, open_session, setup_logging,
+                              stop_on_signals)
+from services.tracker.sources import (SCRIPTS, HandSource, Predictor, ReplaySource, ScriptedSource,
+                                      SyntheticHuman)
+
+SOURCES = ("synthetic", "replay")
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    cell: str = keys.DEFAULT_CELL
+    hand: str = "hand0"
+    rate_hz: float = 250.0                  # publish rate
+    source: str = "synthetic"               # one of SOURCES
+    seed: int = 0                           # synthetic: the simulated human's seed
+    script: str | None = None               # synthetic: one of SCRIPTS instead of the random human
+    replay_path: str | None = None          # replay: the recording
+    loop: bool = False                      # replay: repeat the recording
+    max_prediction_s: float = 0.2           # predict this long after the hand is lost, then silence
+    robot_base_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # synthetic: the robot the human works with
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+
+    def __post_init__(self) -> None:
+        keys.check_id("cell", self.cell)
+        keys.check_id("hand", self.hand)
+        check_range(self, "rate_hz", 0.0, 2000.0, "Hz", lo_open=True)
+        if self.source not in SOURCES:
+            raise ValueError(f"TrackerConfig.source = {self.source!r}: must be one of "
+                             f"{', '.join(SOURCES)}")
+        if type(self.seed) is not int or not 0 <= self.seed < 2**63:
+            raise ValueError(f"TrackerConfig.seed = {self.seed!r}: must be an int in [0, 2**63)")
+        if self.script is not None and self.script not in SCRIPTS:
+            raise ValueError(f"TrackerConfig.script = {self.script!r}: must be None or one of "
+                             f"{', '.join(SCRIPTS)}")
+        if self.script is not None and self.source != "synthetic":
+            raise ValueError(f"TrackerConfig.script = {self.script!r}: only with source "
+                             f"'synthetic', not {self.source!r}")
+        if (self.source == "replay") != (self.replay_path is not None):
+            raise ValueError(f"TrackerConfig.replay_path = {self.replay_path!r}: a recording is "
+                             f"needed with source 'replay' and only with it (source "
+                             f"{self.source!r})")
+        if type(self.loop) is not bool or (self.loop and self.source != "replay"):
+            raise ValueError(f"TrackerConfig.loop = {self.loop!r}: must be a bool, True only with "
+                             f"source 'replay'")
+        check_range(self, "max_prediction_s", 0.0, 5.0, "s")
+        check_vector(self, "robot_base_m", 3, -100.0, 100.0, "m")
+        if not isinstance(self.zenoh, ZenohConfig):
+            raise ValueError(f"TrackerConfig.zenoh = {self.zenoh!r}: must be a ZenohConfig")
+
+
+def make_source(cfg: TrackerConfig) -> HandSource:
+    if cfg.source == "replay":
+        assert cfg.replay_path is not None
+        return ReplaySource(cfg.replay_path, cfg.hand, cfg.loop)
+    if cfg.script is not None:
+        return ScriptedSource.preset(cfg.script, cfg.robot_base_m)
+    return SyntheticHuman(cfg.seed, cfg.robot_base_m)
+
+
+def _state(estimate) -> str:
+    return "silent" if estimate is None else "tracked" if estimate.tracked else "predicting"
+
+
+_TRANSITIONS = {  # (before, after) -> what is logged after the hand id
+    (None, "tracked"): "tracked",
+    (None, "silent"): "silent: the source does not see it",
+    ("tracked", "predicting"): "lost: predicting",
+    ("tracked", "silent"): "lost: silent",
+    ("predicting", "silent"): "silent",
+    ("predicting", "tracked"): "tracked again",
+    ("silent", "tracked"): "tracked again",
+}
+
+
+def main(cfg: TrackerConfig, stop: threading.Event | None = None) -> None:
+    log = setup_logging("tracker")
+    stop = stop if stop is not None else stop_on_signals()
+    source = make_source(cfg)
+    predictor = Predictor(cfg.max_prediction_s)
+    key = keys.hand_pose(cfg.cell, cfg.hand)
+    period_ns = round(1e9 / cfg.rate_hz)
+    stats = RateStats()
+    seq, missed, state = 0, 0, None
+    with open_session(cfg.zenoh) as session, \
+            declare_alive(session, cfg.cell, "tracker", cfg.hand), \
+            session.declare_publisher(key, express=True) as pub:
+        log.info("publishing %s from %s at %g Hz", key,
+                 cfg.replay_path if cfg.source == "replay" else cfg.script or f"synthetic seed {cfg.seed}",
+                 cfg.rate_hz)
+        t0_ns = deadline_ns = time.monotonic_ns()
+        while not stop.is_set():
+            now_ns = time.monotonic_ns()
+            if now_ns < deadline_ns:
+                stop.wait((deadline_ns - now_ns) / 1e9)
+                continue
+            stats.tick(now_ns)
+            t_s = (now_ns - t0_ns) / 1e9
+            estimate = predictor.update(t_s, source.read(t_s))
+            new_state = _state(estimate)
+            if new_state != state:
+                log.info("%s %s", cfg.hand, _TRANSITIONS.get((state, new_state), new_state))
+                state = new_state
+            if estimate is not None:
+                pub.put(encode(HandPose(cfg.hand, estimate.p_cell_m, estimate.q_cell,
+                                        estimate.tracked, source.name, seq=seq,
+                                        t_ns=time.time_ns())))
+                seq += 1
+            deadline_ns += period_ns
+            if deadline_ns <= now_ns:     # overran a whole period: skip, never burst to catch up
+                late = (now_ns - deadline_ns) // period_ns + 1
+                missed += late
+                deadline_ns += late * period_ns
+            if source.end_s is not None and t_s > source.end_s + cfg.max_prediction_s:
+                log.info("replay of %s ended after %.2f s", cfg.replay_path, t_s)
+                break
+    log.info("stopped: %s", _summary(stats, seq, missed))
+
+
+def _summary(stats: RateStats, published: int, missed: int) -> str:
+    p_ms = sorted(p / 1e6 for p in stats.periods_ns)
+    if not p_ms:
+        return f"published {published} samples"
+    mean = statistics.fmean(p_ms)
+    return (f"published {published} samples; loop {1e3 / mean:.1f} Hz, period ms mean {mean:.3f} "
+            f"sd {statistics.pstdev(p_ms):.3f} p99 {p_ms[int(0.99 * (len(p_ms) - 1))]:.3f} "
+            f"max {p_ms[-1]:.3f}; {missed} periods missed")

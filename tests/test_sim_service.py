@@ -1,0 +1,324 @@
+"""The sim service: config checks, the pure helpers, then the service itself over real Zenoh.
+
+The service runs `main` in a thread with a stop event, on an explicit loopback endpoint with
+multicast off; the test is a second Zenoh session that publishes SimCommand and HandPose and
+reads SimJoints and GroundTruthReport, as robot_io and the trackers would.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+
+import msgpack
+import numpy as np
+import pytest
+
+from common import keys
+from common.cell import CellConfig, RobotSpec
+from common.messages import (GroundTruthReport, HandPose, SimCommand, SimJoints, Stamped,
+                             encode)
+from common.robot_model import UR10Model
+from services.runtime import Latest, ZenohConfig, open_session
+from services.sim.service import SimServiceConfig, ground_truth_report, main, start_q
+from services.sim.world import Contact, GroundTruth, SimConfig
+
+CELL = "cell0"
+
+
+# --- helpers, shared with tests/test_robot_io.py -------------------------------------------------
+
+
+def free_endpoint() -> str:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def wait_for(predicate: Callable[[], object], timeout_s: float, poll_s: float = 0.002):
+    """predicate()'s first truthy value, or AssertionError after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll_s)
+    raise AssertionError(f"not within {timeout_s} s: {getattr(predicate, '__name__', predicate)}")
+
+
+class Client:
+    """The test's own Zenoh session: publishes with increasing seq, keeps the latest samples."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = open_session(ZenohConfig(connect=(endpoint,)))
+        self._pubs: dict[str, object] = {}
+        self._subs: list[object] = []
+        self._seq = itertools.count(1)
+
+    def put(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(key, express=True)
+        pub.put(payload)
+
+    def seq(self) -> int:
+        return next(self._seq)
+
+    def latest(self, cls, key: str, on_sample=None) -> Latest:
+        latest = Latest(cls, f"test.{key}", on_sample=on_sample)
+        self._subs.append(self.session.declare_subscriber(key, latest.callback))
+        return latest
+
+    def record(self, cls, key: str) -> list[Stamped]:
+        """Every sample accepted on `key`, in order."""
+        samples: list[Stamped] = []
+        self.latest(cls, key, on_sample=samples.append)
+        return samples
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+
+@contextmanager
+def running(target: Callable[..., None], cfg):
+    """`target(cfg, stop)` in a thread; stopped and joined (it must return) on exit."""
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            target(cfg, stop)
+        except BaseException as exc:  # noqa: BLE001 - reported in the test thread
+            errors.append(exc)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield thread
+    finally:
+        stop.set()
+        thread.join(10.0)
+        assert not thread.is_alive(), "the service did not stop within 10 s"
+        if errors:
+            raise errors[0]
+
+
+def tcp_of(robot: RobotSpec, q) -> np.ndarray:
+    return UR10Model(robot.p_cell_base_m, robot.yaw_rad).kinematics(np.array(q), np.zeros(6)).p_cell_tcp
+
+
+# --- config --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    (dict(ground_truth_hz=0.0),
+     "SimServiceConfig.ground_truth_hz = 0.0: must be in (0, 500] Hz (at most one report per step)"),
+    (dict(ground_truth_hz=600.0),
+     "SimServiceConfig.ground_truth_hz = 600.0: must be in (0, 500] Hz (at most one report per step)"),
+    (dict(hand_timeout_s=-1.0), "SimServiceConfig.hand_timeout_s = -1.0: must be in (0, 10] s"),
+    (dict(command_timeout_s=math.nan),
+     "SimServiceConfig.command_timeout_s = nan: must be in (0, 1] s"),
+    (dict(start_p_base_m=(0.35, 2.0, 0.45)),
+     "SimServiceConfig.start_p_base_m = (0.35, 2.0, 0.45): every element must be in [-1.3, 1.3] m"),
+    (dict(max_lag_steps=0),
+     "SimServiceConfig.max_lag_steps = 0: must be an int in [1, 1000] steps"),
+    (dict(overrun_quiet_s=0.0), "SimServiceConfig.overrun_quiet_s = 0.0: must be in (0, 60] s"),
+    (dict(sim_id="Sim0"), "invalid sim id 'Sim0'"),
+    (dict(cell=CellConfig(robots=(RobotSpec("ur-10"),))),
+     "SimServiceConfig.cell: robot 'ur-10' cannot be simulated: RobotPlacement.name = 'ur-10': "
+     "must match [a-z][a-z0-9_]*"),
+])
+def test_config_rejects_bad_values_naming_field_value_and_range(kwargs, message):
+    with pytest.raises(ValueError) as err:
+        SimServiceConfig(**{"cell": CellConfig.local(), **kwargs})
+    assert str(err.value).startswith(message)
+
+
+def test_start_q_puts_each_tcp_at_the_base_frame_point_tool_down():
+    p_base = (0.35, 0.55, 0.45)
+    for robot in (RobotSpec("robot0"), RobotSpec("robot1", (1.6, 0.3, 0.0), math.pi / 2)):
+        model = UR10Model(robot.p_cell_base_m, robot.yaw_rad)
+        kin = model.kinematics(start_q(robot, p_base), np.zeros(6))
+        p_base_tcp = model.R_cell_base.T @ (kin.p_cell_tcp - model.p_cell_base)
+        assert np.allclose(p_base_tcp, p_base, atol=1e-6)
+        assert np.allclose(kin.R_cell_tcp[:, 2], [0.0, 0.0, -1.0], atol=1e-6)  # tool z down
+
+
+def test_start_q_out_of_reach_names_the_field():
+    with pytest.raises(ValueError, match=r"SimServiceConfig.start_p_base_m = \(1.2, 1.2, 0.0\): "
+                                         r"out of reach of robot0"):
+        start_q(RobotSpec("robot0"), (1.2, 1.2, 0.0))
+
+
+def test_ground_truth_report_names_hands_and_keeps_the_deepest_64_contacts():
+    contacts = tuple(Contact(i % 2, "robot0", "wrist_3_link", 0.001 * (i + 1)) for i in range(80))
+    gt = GroundTruth(1.5, np.array([-0.08, 1.0]), (("robot0", "wrist_3_link"), ("", "")), contacts)
+    report = ground_truth_report("sim0", ("hand0", "hand1"), gt, seq=3, t_ns=7)
+    assert report.hands == ("hand0", "hand1") and report.min_distance_m == (-0.08, 1.0)
+    assert report.nearest_robot == ("robot0", "") and report.nearest_link == ("wrist_3_link", "")
+    assert len(report.contacts) == 64
+    depths = [c[3] for c in report.contacts]
+    assert depths == sorted(depths, reverse=True) and depths[0] == pytest.approx(0.080)
+    assert report.contacts[0][:3] == ("hand1", "robot0", "wrist_3_link")  # index 79 → hand1
+    assert report.t_sim_s == 1.5 and report.seq == 3
+
+
+# --- the service over Zenoh ---------------------------------------------------------------------
+
+SIM_CELL = CellConfig.local(n_robots=2, n_hands=2)
+
+
+@pytest.fixture(scope="module")
+def sim_world():
+    endpoint = free_endpoint()
+    cfg = SimServiceConfig(SIM_CELL, zenoh=ZenohConfig(listen=(endpoint,)))
+    with running(main, cfg) as thread:
+        client = Client(endpoint)
+        joints = {r.name: client.latest(SimJoints, keys.sim_joints(CELL, r.name))
+                  for r in SIM_CELL.robots}
+        truth = client.latest(GroundTruthReport, keys.sim_ground_truth(CELL, "sim0"))
+        try:
+            wait_for(lambda: all(j.get(r) for r, j in joints.items()) and truth.get("sim0"), 15.0)
+            yield client, joints, truth, thread
+        finally:
+            client.close()
+
+
+def joints_of(joints, robot: str) -> SimJoints:
+    return joints[robot].get(robot).msg
+
+
+def command(client: Client, robot: str, dq, freedrive: bool = False) -> None:
+    client.put(keys.sim_joint_cmd(CELL, robot),
+               encode(SimCommand(robot, dq, freedrive, seq=client.seq(), t_ns=time.time_ns())))
+
+
+def place(client: Client, hand: str, p) -> None:
+    client.put(keys.hand_pose(CELL, hand),
+               encode(HandPose(hand, p, None, True, "test", seq=client.seq(), t_ns=time.time_ns())))
+
+
+def for_duration(duration_s: float, period_s: float, action: Callable[[float], None]) -> None:
+    """Call action(t) every period_s for duration_s (t in s since the start)."""
+    t0 = time.monotonic()
+    while (t := time.monotonic() - t0) < duration_s:
+        action(t)
+        time.sleep(period_s)
+
+
+def test_steps_in_real_time_and_publishes_every_step(sim_world):
+    client, joints, _, _ = sim_world
+    samples = client.record(SimJoints, keys.sim_joints(CELL, "robot1"))
+    wait_for(lambda: samples, 2.0)
+    time.sleep(1.0)
+    first, last = samples[0], samples[-1]
+    wall_s = (last.arrival_ns - first.arrival_ns) / 1e9
+    sim_s = last.msg.t_sim_s - first.msg.t_sim_s
+    # Never faster than real time; slower only by the backlog dropped when the host is starved
+    # (this machine is shared, so the lower bound is loose; the sim logs every overrun).
+    assert 0.7 * wall_s < sim_s < 1.02 * wall_s
+    steps = round(sim_s / 0.002)
+    assert last.msg.seq - first.msg.seq == steps      # one SimJoints per step
+    assert len(samples) >= 0.9 * steps                # and (nearly) all of them arrive
+
+
+def test_a_command_moves_only_its_robot_and_the_timeout_holds_it(sim_world):
+    client, joints, _, _ = sim_world
+    q0 = {r: np.array(joints_of(joints, r).q) for r in ("robot0", "robot1")}
+    for_duration(0.5, 0.01, lambda t: command(client, "robot0", (0.4, 0.0, 0.0, 0.0, 0.0, -0.4)))
+    time.sleep(0.02)
+    moving = joints_of(joints, "robot0")
+    assert moving.dq[0] == pytest.approx(0.4, abs=1e-3) and moving.dq[5] == pytest.approx(-0.4, abs=1e-3)
+    moved = np.array(moving.q) - q0["robot0"]
+    assert moved[0] == pytest.approx(0.2, abs=0.03) and moved[5] == pytest.approx(-0.2, abs=0.03)
+    assert np.abs(np.array(joints_of(joints, "robot1").q) - q0["robot1"]).max() < 1e-3
+    # no SimCommand for command_timeout_s (0.1 s): held at zero velocity
+    wait_for(lambda: np.abs(joints_of(joints, "robot0").dq).max() < 1e-3, 0.25)
+
+
+def test_a_non_finite_command_is_ignored(sim_world):
+    client, joints, _, _ = sim_world
+    q0 = np.array(joints_of(joints, "robot0").q)
+    bad = msgpack.packb({"schema": SimCommand.SCHEMA, "robot": "robot0",
+                         "dq": [math.nan, 0.5, 0.0, 0.0, 0.0, 0.0], "freedrive": False,
+                         "seq": client.seq(), "t_ns": 0}, use_bin_type=True)
+    for_duration(0.2, 0.005, lambda t: client.put(keys.sim_joint_cmd(CELL, "robot0"), bad))
+    assert np.abs(np.array(joints_of(joints, "robot0").q) - q0).max() < 1e-3
+
+
+def sweep(client: Client, joints, robot: RobotSpec, hand: str, freedrive: bool) -> float:
+    """Sweep `hand` at 0.5 m/s along +x through the wrist, 10 cm above the TCP; |Δq| after, rad."""
+    q0 = np.array(joints_of(joints, robot.name).q)
+    p_wrist = tcp_of(robot, q0) + [0.0, 0.0, 0.1]
+
+    def step(t: float) -> None:
+        place(client, hand, p_wrist + np.array([-0.2 + 0.5 * t, 0.0, 0.0]))
+        if freedrive:
+            command(client, robot.name, (0.0,) * 6, freedrive=True)
+
+    for_duration(0.8, 0.004, step)
+    place(client, hand, p_wrist + np.array([0.0, 0.5, 0.5]))  # out of the way
+    time.sleep(0.05)
+    return float(np.linalg.norm(np.array(joints_of(joints, robot.name).q) - q0))
+
+
+def test_a_free_driven_arm_yields_to_the_hand_a_servoed_one_barely(sim_world):
+    client, joints, _, _ = sim_world
+    robot = SIM_CELL.robot("robot1")
+    moved_servo = sweep(client, joints, robot, "hand1", freedrive=False)
+    moved_freedrive = sweep(client, joints, robot, "hand1", freedrive=True)
+    assert moved_freedrive > 0.1
+    assert moved_servo < moved_freedrive / 4
+    # without SimCommands (free-drive ones included) the arm is back under servo and holds
+    time.sleep(0.15)
+    q = np.array(joints_of(joints, "robot1").q)
+    time.sleep(0.2)
+    assert np.abs(np.array(joints_of(joints, "robot1").q) - q).max() < 1e-3
+
+
+def test_hand_poses_place_the_hands_in_the_ground_truth(sim_world, caplog):
+    caplog.set_level(logging.INFO)
+    client, joints, truth, _ = sim_world
+    robot = SIM_CELL.robot("robot0")
+    p_tcp = tcp_of(robot, joints_of(joints, "robot0").q)
+
+    def report() -> GroundTruthReport:
+        return truth.get("sim0").msg
+
+    assert report().hands == ("hand0", "hand1")
+    # 30 cm below the TCP (the tool points down): the flange is nearest, 30 cm less the radius
+    for_duration(0.1, 0.01, lambda t: place(client, "hand0", p_tcp - [0.0, 0.0, 0.3]))
+    wait_for(lambda: 0.2 < report().min_distance_m[0] < 0.3, 0.5)
+    assert report().nearest_robot[0] == "robot0" and report().nearest_link[0] == "wrist_3_link"
+    assert not report().contacts
+    # on the TCP: a contact, negative distance
+    for_duration(0.1, 0.01, lambda t: place(client, "hand0", p_tcp))
+    wait_for(lambda: report().min_distance_m[0] < 0.0, 0.5)
+    hands_in_contact = {(c[0], c[1]) for c in report().contacts}
+    assert ("hand0", "robot0") in hands_in_contact
+    assert any("contact: hand0 on robot0" in r.getMessage() for r in caplog.records)
+    # a hand that is not in the cell is ignored; silence parks the hand after hand_timeout_s
+    t_last = time.monotonic()
+    for_duration(0.1, 0.01, lambda t: place(client, "hand7", p_tcp))
+    wait_for(lambda: report().min_distance_m[0] == 1.0, 1.0)
+    parked_after_s = time.monotonic() - t_last
+    assert 0.45 < parked_after_s < 0.8
+    assert report().nearest_robot[0] == "" and not report().contacts
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("ignoring HandPose of 'hand7'" in m for m in messages)
+    assert any("contact ended: hand0 and robot0" in m for m in messages)
+    assert any("hand0: no HandPose for 0.5 s, parked" in m for m in messages)
+
+
+def test_stop_event_ends_the_service(sim_world):
+    # last in the module: the fixture's thread must return once stop is set (checked by running())
+    _, _, _, thread = sim_world
+    assert thread.is_alive()
