@@ -2,7 +2,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test bench clean
+.PHONY: demo test experiments bench clean
 
 # The venv is (re)built whenever the dependency pins change.
 $(VENV)/.installed: pyproject.toml constraints.txt
@@ -11,7 +11,13 @@ $(VENV)/.installed: pyproject.toml constraints.txt
 	$(BIN)/pip install --quiet -c constraints.txt -e '.[test]'
 	touch $@
 
+# A live cell for ~30 s: one UR10 doing pick-and-place in MuJoCo, a synthetic human reaching
+# into its path, recorded to out/demo.rrd.
 demo: $(VENV)/.installed
+	$(BIN)/cobotgear up --task pickplace --duration 30 --rerun save out/demo.rrd --out out
+
+# The paper's four experiments, lock-step: figures and metrics.json in out/experiments.
+experiments: $(VENV)/.installed
 	$(BIN)/cobotgear experiment all --out out/experiments
 
 test: $(VENV)/.installed
@@ -19,6 +25,7 @@ test: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	$(BIN)/cobotgear bench core
+	$(BIN)/cobotgear bench pipeline
 
 clean:
 	rm -rf $(VENV) out

@@ -40,7 +40,7 @@ class ControllerConfig:
     hand_stale_s: float = 0.050       # a seen hand silent this long: command zero
     telemetry_hz: float = 50.0        # ControlTelemetry rate per robot
     goal_hz: float = 10.0             # Goal republish rate (also sent on every change)
-    react_radius_m: float = 0.6       # a new sample of a hand this close to the TCP is acted on
+    react_radius_m: float = 1.5       # a new sample of a hand this close to the TCP is acted on
                                       # at once; farther hands wait for the next robot state
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
 
