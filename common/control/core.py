@@ -140,7 +140,8 @@ class Controller:
             self._R_hold = kin.R_cell_tcp.copy()
         p_tcp, v_tcp = vec(kin.p_cell_tcp), vec(kin.v_cell_tcp)
         body = kin.body_cell
-        _, d_min, _ = nearest(body, obstacles)
+        closest = [closest_on_polyline(body, ob.p_cell_m) for ob in obstacles]
+        d_min = min((d for _, d in closest), default=math.inf)
         if (decision.mode in (Mode.FREEDRIVE, Mode.PROTECTIVE_STOP) or goal is None
                 or d_min < cfg.d_act_m):
             return Command(np.zeros(6), decision.mode, ZERO, ZERO, 0.0, ())
@@ -148,8 +149,7 @@ class Controller:
         heading = apf.heading(v_tcp, v_pc, cfg)
         p_base = vec(kin.p_cell_base)
         repulsions = []
-        for ob in obstacles:
-            x_r, d = closest_on_polyline(body, ob.p_cell_m)
+        for ob, (x_r, d) in zip(obstacles, closest):
             if d < cfg.d_at_m:
                 repulsions.append(apf.repulsion(x_r, heading, goal.p_cell_m, p_base, ob, cfg, p_tcp))
         if repulsions:

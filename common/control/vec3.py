@@ -54,15 +54,25 @@ def clamp_norm(a: Vec3, limit: float) -> Vec3:
 
 
 def closest_on_polyline(points: Sequence[Vec3], p: Vec3) -> tuple[Vec3, float]:
-    """The point of the polyline through `points` nearest to `p`, and its distance to `p`."""
+    """The point of the polyline through `points` nearest to `p`, and its distance to `p`.
+
+    Written out on scalars: this runs for every hand on every control step.
+    """
+    px, py, pz = p
     best, d2_best = points[0], math.inf
-    for a, b in zip(points, points[1:]):
-        ab = (b[0] - a[0], b[1] - a[1], b[2] - a[2])
-        ap = (p[0] - a[0], p[1] - a[1], p[2] - a[2])
-        L2 = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
-        s = 0.0 if L2 <= 0.0 else min(1.0, max(0.0, (ap[0] * ab[0] + ap[1] * ab[1] + ap[2] * ab[2]) / L2))
-        c = (a[0] + s * ab[0], a[1] + s * ab[1], a[2] + s * ab[2])
-        d2 = (p[0] - c[0]) ** 2 + (p[1] - c[1]) ** 2 + (p[2] - c[2]) ** 2
+    ax, ay, az = points[0]
+    for b in points[1:]:
+        bx, by, bz = b
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        L2 = ux * ux + uy * uy + uz * uz
+        s = ((px - ax) * ux + (py - ay) * uy + (pz - az) * uz) / L2 if L2 > 0.0 else 0.0
+        if s < 0.0:
+            s = 0.0
+        elif s > 1.0:
+            s = 1.0
+        cx, cy, cz = ax + s * ux, ay + s * uy, az + s * uz
+        d2 = (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2
         if d2 < d2_best:
-            best, d2_best = c, d2
+            best, d2_best = (cx, cy, cz), d2
+        ax, ay, az = bx, by, bz
     return best, math.sqrt(d2_best)
