@@ -94,7 +94,7 @@ class Watch:
     contacts_driven: int = 0
     contacts_freedrive: int = 0
     last_mode: dict[str, str] = field(default_factory=dict)
-    _in_contact: bool = False
+    _touching: set = field(default_factory=set)      # (hand, robot) pairs in contact now
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_mode(self, sample) -> None:
@@ -114,14 +114,13 @@ class Watch:
         with self.lock:
             if g.min_distance_m:
                 self.min_distance_m = min(self.min_distance_m, min(g.min_distance_m))
-            touching = bool(g.contacts)
-            if touching and not self._in_contact:
-                robots = {c[1] for c in g.contacts}
-                if all(self.last_mode.get(r) == "freedrive" for r in robots):
+            touching = {(c[0], c[1]) for c in g.contacts}
+            for _, robot in touching - self._touching:     # each (hand, robot) contact onset
+                if self.last_mode.get(robot) == "freedrive":
                     self.contacts_freedrive += 1
                 else:
                     self.contacts_driven += 1
-            self._in_contact = touching
+            self._touching = touching
 
 
 def _percentiles(values: list[float]) -> dict:

@@ -34,6 +34,13 @@ class Mode(str, enum.Enum):
     PROTECTIVE_STOP = "protective_stop"
 
 
+def family(mode: "Mode | str") -> str:
+    """A mode's family for logs: type 1 and type 2 avoidance can alternate every control step
+    as the angle crosses θOBS, which is one state to a person reading the log."""
+    value = mode.value if isinstance(mode, Mode) else mode
+    return "avoid" if value.startswith("avoid") else value
+
+
 @dataclass(slots=True)
 class TreeInput:
     """What the tree looks at on one tick."""

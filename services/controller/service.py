@@ -19,7 +19,7 @@ from common import keys, messages as msg
 from common.cell import CellConfig
 from common.config import ControlConfig, check_range
 from common.control.core import Controller, Decision, Goal
-from common.control.tree import Mode
+from common.control.tree import Mode, family
 from common.robot_model import UR10Model
 from common.task import Task, TaskSequencer, load_task
 from services.inputs import obstacles_and_fault
@@ -165,9 +165,9 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
                 r.seq += 1
                 cmd_pub[name].put(msg.encode(msg.JointVelocityCommand(
                     name, out.dq, out.mode, out.hand_t_ns, seq=r.seq, t_ns=time.time_ns())))
-                if out.mode != r.last_mode:
+                if r.last_mode is None or family(out.mode) != family(r.last_mode):
                     log.info("%s: commanding in %s", name, out.mode)
-                    r.last_mode = out.mode
+                r.last_mode = out.mode
                 if goal is not None and ((goal.p_cell_m, goal.v_cell_m_s) != r.last_goal
                                          or now - r.last_goal_ns >= goal_ns):
                     r.last_goal, r.last_goal_ns = (goal.p_cell_m, goal.v_cell_m_s), now

@@ -19,7 +19,7 @@ from common.cell import CellConfig
 from common.config import ControlConfig, check_range
 from common.control.apf import Obstacle
 from common.control.core import Decision, Goal, Supervisor
-from common.control.tree import Mode
+from common.control.tree import Mode, family
 from common.robot_model import UR10Model
 from services.inputs import obstacles_and_fault
 from services.runtime import Latest, ZenohConfig, declare_alive, open_session, setup_logging, \
@@ -102,9 +102,9 @@ def main(cfg: SupervisorConfig, stop: threading.Event | None = None) -> None:
                     d = decide(rs, state, goals.get(name), hand_snapshot, now, cfg)
                 except ValueError as exc:      # refused input: stop, say why, keep running
                     d = Decision(Mode.PROTECTIVE_STOP, math.inf, None, f"refused input: {exc}")
-                if d.mode is not rs.last_mode:
+                if rs.last_mode is None or family(d.mode) != family(rs.last_mode):
                     log.info("%s: %s (%s)", name, d.mode.value, d.reason)
-                    rs.last_mode = d.mode
+                rs.last_mode = d.mode
                 seq += 1
                 pubs[name].put(msg.encode(msg.Mode(
                     name, d.mode.value, None if math.isinf(d.d_ro_m) else d.d_ro_m, d.hand,
