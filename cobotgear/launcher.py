@@ -164,7 +164,7 @@ def format_summary(report: dict, cfg: UpConfig) -> str:
     bad = {k: v for k, v in report["exit_codes"].items() if v != 0}
     lines.append("  every service exited 0" if not bad else f"  services exited badly: {bad}")
     if cfg.rerun[0] == "save":
-        lines.append(f"  recording: {cfg.rerun[1]}  (open it with: rerun {cfg.rerun[1]})")
+        lines.append(f"  recording: {cfg.rerun[1]}  (open it with: .venv/bin/rerun {cfg.rerun[1]})")
     lines.append(f"  logs: {cfg.out_dir / 'logs'}/, summary: {cfg.out_dir / 'summary.json'}")
     return "\n".join(lines)
 
