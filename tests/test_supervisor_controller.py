@@ -92,6 +92,7 @@ def test_supervisor_modes_follow_the_hand_and_stop_when_it_goes_silent(hub):
         tick(n=20)                                  # the hand goes silent, states go on
         stop_msg = modes.wait_for(lambda m: m.mode == "protective_stop")
         assert "hand0 silent" in stop_msg.reason
+        assert stop_msg.hand == "hand0" and stop_msg.d_ro is None   # names the silent hand
         assert time.monotonic() - t_silent < 1.0
         tick(np.array([0.0, 0.5, 0.0]))             # fresh again: the stop clears
         modes.wait_for(lambda m: m.mode == "position")

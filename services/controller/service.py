@@ -94,7 +94,8 @@ def step_robot(r: _RobotLoop, cfg: ControllerConfig, state: msg.Stamped | None,
                mode: msg.Stamped | None, hands: dict[str, msg.Stamped], now_ns: int
                ) -> tuple[msg.JointVelocityCommand, Goal | None, object]:
     """One control step for one robot from the latest samples: (command, goal, core command)."""
-    obstacles, fault, newest_hand = obstacles_and_fault(hands, now_ns, int(cfg.hand_stale_s * 1e9))
+    obstacles, fault, _, newest_hand = obstacles_and_fault(hands, now_ns,
+                                                           int(cfg.hand_stale_s * 1e9))
     if state is None or now_ns - state.arrival_ns > cfg.state_stale_s * 1e9:
         fault = "robot state stale"
     elif mode is None or now_ns - mode.arrival_ns > cfg.mode_stale_s * 1e9:

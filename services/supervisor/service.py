@@ -55,15 +55,19 @@ def decide(rs: _RobotSupervisor, state: msg.Stamped | None, goal: msg.Stamped | 
            hands: dict[str, msg.Stamped], now_ns: int, cfg: SupervisorConfig) -> Decision:
     """One supervisor tick for one robot (pure given its inputs)."""
     stale_ns = int(cfg.hand_stale_s * 1e9)
-    obstacles, fault, _ = obstacles_and_fault(hands, now_ns, stale_ns)
+    obstacles, fault, silent, _ = obstacles_and_fault(hands, now_ns, stale_ns)
     if state is None:
         return Decision(Mode.PROTECTIVE_STOP, math.inf, None, "no robot state yet")
     age = now_ns - state.arrival_ns
     if age > cfg.state_stale_s * 1e9:
-        fault = f"{rs.name} state {age / 1e6:.0f} ms old"
+        fault, silent = f"{rs.name} state {age / 1e6:.0f} ms old", None
     kin = rs.model.kinematics(np.asarray(state.msg.q), np.asarray(state.msg.dq))
     g = Goal(goal.msg.p, goal.msg.v) if goal is not None else None
-    return rs.supervisor.tick(kin, g, obstacles, fault)
+    d = rs.supervisor.tick(kin, g, obstacles, fault)
+    if silent is not None and d.mode is Mode.PROTECTIVE_STOP:
+        # The stop is about the silent hand: name it, not the nearest hand still heard.
+        return Decision(d.mode, math.inf, silent, d.reason)
+    return d
 
 
 def main(cfg: SupervisorConfig, stop: threading.Event | None = None) -> None:
