@@ -43,7 +43,8 @@ def _up(args: argparse.Namespace) -> int:
         raise SystemExit("cobotgear up: --tracker replay needs the recording: --tracker replay FILE")
     cfg = UpConfig(CellConfig.local(args.robots, args.hands, args.cell, args.listen), tracker,
                    replay[0] if replay else None, args.task, args.duration, tuple(args.rerun),
-                   args.listen, args.seed, Path(args.out))
+                   args.listen, args.seed, Path(args.out), hand_stale_s=args.hand_stale,
+                   state_stale_s=args.state_stale)
     return up(cfg)
 
 
@@ -88,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the endpoint external clients connect to (client mode)")
     u.add_argument("--seed", type=int, default=0, help="seed of the synthetic humans")
     u.add_argument("--out", default="out", help="directory for logs, statistics and the summary")
+    u.add_argument("--hand-stale", type=float, default=0.050, metavar="S",
+                   help="a seen hand silent this long stops the robots (default 0.05 s)")
+    u.add_argument("--state-stale", type=float, default=0.050, metavar="S",
+                   help="a robot state this old stops the robot (default 0.05 s)")
     u.set_defaults(func=_up)
 
     for name in ("sim", "robot_io", "supervisor", "controller", "tracker", "telemetry"):

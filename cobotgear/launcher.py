@@ -45,6 +45,8 @@ class UpConfig:
     seed: int = 0
     out_dir: Path = Path("out")            # logs and robot_io statistics
     ready_timeout_s: float = 60.0
+    hand_stale_s: float = 0.050            # supervisor and controller: a silent hand stops robots
+    state_stale_s: float = 0.050           # supervisor: an old robot state stops the robot
 
     def __post_init__(self) -> None:
         if self.tracker not in ("synthetic", "replay", "none"):
@@ -53,6 +55,8 @@ class UpConfig:
             raise ValueError(f"UpConfig.replay_path = {self.replay_path!r}: must be a recording file")
         if self.duration_s is not None:
             check_range(self, "duration_s", 0.0, 1e7, "s", lo_open=True)
+        check_range(self, "hand_stale_s", 0.0, 10.0, "s", lo_open=True)
+        check_range(self, "state_stale_s", 0.0, 10.0, "s", lo_open=True)
         if self.rerun[0] not in ("save", "serve", "web", "none") or (
                 self.rerun[0] == "save" and len(self.rerun) != 2):
             raise ValueError(f"UpConfig.rerun = {self.rerun!r}: must be save PATH, serve, web or none")
@@ -72,8 +76,10 @@ def service_commands(cfg: UpConfig) -> list[tuple[str, str, list[str]]]:
     for r in cfg.cell.robots:
         cmds.append(("robot_io", r.name, py + ["services.robot_io", *common, "--robot", r.name,
                                                 "--stats-out", str(stats / f"{r.name}.json")]))
-    cmds.append(("supervisor", "0", py + ["services.supervisor", *common]))
-    cmds.append(("controller", "0", py + ["services.controller", *common, "--task", cfg.task]))
+    stale = ["--hand-stale", str(cfg.hand_stale_s), "--state-stale", str(cfg.state_stale_s)]
+    cmds.append(("supervisor", "0", py + ["services.supervisor", *common, *stale]))
+    cmds.append(("controller", "0", py + ["services.controller", *common, *stale,
+                                           "--task", cfg.task]))
     if cfg.tracker != "none":
         for i, hand in enumerate(cfg.cell.hands):
             src = (["--source", "synthetic", "--seed", str(cfg.seed + i)] if cfg.tracker == "synthetic"

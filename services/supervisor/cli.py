@@ -12,11 +12,16 @@ def register(sub) -> None:
 
     p = sub.add_parser("supervisor", help="the behaviour tree: a mode per robot from the hands")
     add_common(p)
-    p.add_argument("--hand-stale", type=float, default=0.050, metavar="S",
-                   help="a seen hand silent this long gives protective stop (default 0.05 s)")
-    p.add_argument("--state-stale", type=float, default=0.050, metavar="S",
-                   help="a robot state this old gives protective stop (default 0.05 s)")
+    add_staleness(p)
     p.set_defaults(func=run)
+
+
+def add_staleness(p: argparse.ArgumentParser) -> None:
+    """The staleness limits the supervisor and the controller share (and `cobotgear up` passes)."""
+    p.add_argument("--hand-stale", type=float, default=0.050, metavar="S",
+                   help="a seen hand silent this long stops the robot (default 0.05 s)")
+    p.add_argument("--state-stale", type=float, default=0.050, metavar="S",
+                   help="a robot state this old stops the robot (default 0.05 s)")
 
 
 def control_from_args(args: argparse.Namespace) -> ControlConfig:
