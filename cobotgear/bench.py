@@ -123,6 +123,7 @@ def pipeline_case(n_hands: int, n_robots: int, duration_s: float = 12.0,
 
 def run(what: str) -> dict:
     if what == "core":
+        control_step(1, 5000)          # warm-up: caches, allocator and CPU clock settle first
         return {"machine": machine(),
                 "control_step": {f"{n}_hands": control_step(n) for n in (0, 1, 2, 4, 8)},
                 "lockstep": lockstep_speed()}

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.control.apf import Obstacle
-from common.control.core import Controller, Supervisor
+from common.control.core import Controller, Supervisor, closest_points
 from common.control.tree import Mode
 from common.robot_model import UR10Model, inverse_kinematics
 from common.task import TaskSequencer
@@ -105,8 +105,9 @@ def run(scn: Scenario, on_progress: Callable[[int], None] | None = None,
             p_hand = hand.position(t, seq.waypoint.label, tuple(kin.p_cell_tcp))
             obstacles.append(Obstacle("hand0", p_hand))
         sim.place_hand(0, None if p_hand is None else np.array(p_hand))
-        decision = supervisor.tick(kin, goal, obstacles)
-        cmd = controller.command(kin, decision, goal, obstacles)
+        closest = closest_points(kin, obstacles)
+        decision = supervisor.tick(kin, goal, obstacles, None, closest)
+        cmd = controller.command(kin, decision, goal, obstacles, closest)
         if (decision.mode is Mode.FREEDRIVE) != freedrive:
             freedrive = not freedrive
             sim.set_freedrive(ROBOT, freedrive)

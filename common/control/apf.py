@@ -94,8 +94,13 @@ def obstacle_angle_rad(v: Vec3, x_ro: Vec3) -> float:
 
 
 def classify(v: Vec3, x_ro: Vec3, cfg: ControlConfig) -> ObstacleType:
-    """Fig. 3: type 1 (imminent) when angle(v, xRO) < θOBS, else type 2."""
-    if obstacle_angle_rad(v, x_ro) < cfg.theta_obs_rad:
+    """Fig. 3: type 1 (imminent) when angle(v, xRO) < θOBS, else type 2.
+
+    Compared as cosines (angle < θ ⇔ v·x > |v||x|·cos θ for θ in (0, π/2)), which skips acos;
+    a zero vector has no angle and counts as type 2, as `obstacle_angle_rad` gives it π/2.
+    """
+    nn = norm(v) * norm(x_ro)
+    if nn > 1e-24 and dot(v, x_ro) > nn * math.cos(cfg.theta_obs_rad):
         return ObstacleType.IMMINENT
     return ObstacleType.NOT_IMMINENT
 

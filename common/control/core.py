@@ -61,7 +61,14 @@ class Command:
     limited: bool = False
 
 
-def nearest(body: Sequence[Vec3], obstacles: Sequence[Obstacle]
+def closest_points(kin: Kinematics, obstacles: Sequence[Obstacle]) -> list[tuple[Vec3, float]]:
+    """For each obstacle, the nearest point xR of the guarded polyline and its distance dRO."""
+    body = kin.body_cell
+    return [closest_on_polyline(body, ob.p_cell_m) for ob in obstacles]
+
+
+def nearest(body: Sequence[Vec3], obstacles: Sequence[Obstacle],
+            closest: Sequence[tuple[Vec3, float]] | None = None
             ) -> tuple[Obstacle | None, float, Vec3]:
     """The obstacle nearest the guarded polyline, its distance dRO and the robot point xR.
 
@@ -73,8 +80,9 @@ def nearest(body: Sequence[Vec3], obstacles: Sequence[Obstacle]
     through the TCP velocity.
     """
     best, d_best, x_best = None, math.inf, body[0]
-    for ob in obstacles:
-        x, d = closest_on_polyline(body, ob.p_cell_m)
+    if closest is None:
+        closest = [closest_on_polyline(body, ob.p_cell_m) for ob in obstacles]
+    for ob, (x, d) in zip(obstacles, closest):
         if d < d_best:
             best, d_best, x_best = ob, d, x
     return best, d_best, x_best
@@ -90,10 +98,14 @@ class Supervisor:
         self.mode = Mode.POSITION
 
     def tick(self, kin: Kinematics, goal: Goal | None, obstacles: Sequence[Obstacle],
-             fault: str | None = None) -> Decision:
-        """Mode from the nearest obstacle; `fault` (stale/invalid inputs) forces protective stop."""
+             fault: str | None = None,
+             closest: Sequence[tuple[Vec3, float]] | None = None) -> Decision:
+        """Mode from the nearest obstacle; `fault` (stale/invalid inputs) forces protective stop.
+
+        `closest` may carry `closest_points(kin, obstacles)` already computed for this step.
+        """
         p_tcp = vec(kin.p_cell_tcp)
-        ob, d, x_r = nearest(kin.body_cell, obstacles)
+        ob, d, x_r = nearest(kin.body_cell, obstacles, closest)
         x = self._input
         x.fault, x.d_ro_m = fault, d
         x.freedrive_latched = self.mode is Mode.FREEDRIVE
@@ -134,13 +146,14 @@ class Controller:
         self._R_hold = None
 
     def command(self, kin: Kinematics, decision: Decision, goal: Goal | None,
-                obstacles: Sequence[Obstacle]) -> Command:
+                obstacles: Sequence[Obstacle],
+                closest: Sequence[tuple[Vec3, float]] | None = None) -> Command:
         cfg = self.cfg
         if self._R_hold is None:
             self._R_hold = kin.R_cell_tcp.copy()
         p_tcp, v_tcp = vec(kin.p_cell_tcp), vec(kin.v_cell_tcp)
-        body = kin.body_cell
-        closest = [closest_on_polyline(body, ob.p_cell_m) for ob in obstacles]
+        if closest is None:
+            closest = closest_points(kin, obstacles)
         d_min = min((d for _, d in closest), default=math.inf)
         if (decision.mode in (Mode.FREEDRIVE, Mode.PROTECTIVE_STOP) or goal is None
                 or d_min < cfg.d_act_m):
@@ -185,8 +198,9 @@ class ControlCore:
              ) -> tuple[Kinematics, Decision, Command]:
         """One full control step. Non-finite q or dq raise ValueError (refused, nothing sent)."""
         kin = self.model.kinematics(q_rad, dq_rad_s)
-        decision = self.supervisor.tick(kin, goal, obstacles, fault)
-        return kin, decision, self.controller.command(kin, decision, goal, obstacles)
+        closest = closest_points(kin, obstacles)
+        decision = self.supervisor.tick(kin, goal, obstacles, fault, closest)
+        return kin, decision, self.controller.command(kin, decision, goal, obstacles, closest)
 
 
 __all__ = ["Command", "ControlCore", "Controller", "Decision", "Goal", "Mode", "Obstacle",
