@@ -55,3 +55,19 @@ def run_module(register, default: str, argv: list[str]) -> int:
         argv = [default, *argv]
     args = parser.parse_args(argv)
     return int(args.func(args) or 0)
+
+
+def run_service(name: str, build, main, log_level: str = "INFO") -> int:
+    """Build a service's config (a bad value: the config's message, exit 2), then run it."""
+    import sys
+
+    from services.runtime import setup_logging
+
+    try:
+        cfg = build()
+    except (ValueError, OSError) as exc:
+        print(f"cobotgear {name}: error: {exc}", file=sys.stderr)
+        return 2
+    setup_logging(name, log_level)
+    main(cfg)
+    return 0

@@ -134,3 +134,18 @@ def test_controller_commands_zero_without_fresh_inputs_and_moves_with_them(hub):
     assert not t.is_alive()
     last = cmds.items[-1]
     assert last.mode == "protective_stop" and not any(last.dq)   # left at zero on shutdown
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["services.controller", "--task", "nowhere"],
+     "cobotgear controller: error: ControllerConfig.task = 'nowhere': must be triangle, pickplace, "
+     "idle or an existing task file"),
+    (["services.supervisor", "--hand-stale", "0"],
+     "cobotgear supervisor: error: SupervisorConfig.hand_stale_s = 0.0: must be in (0, 10] s"),
+])
+def test_a_bad_option_exits_2_with_the_config_message(argv, message):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and done.stderr.strip() == message

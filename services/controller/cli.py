@@ -21,13 +21,13 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.common_cli import cell_from_args, zenoh_from_args
+    from services.common_cli import cell_from_args, run_service, zenoh_from_args
     from services.controller.service import ControllerConfig, main
     from services.supervisor.cli import control_from_args
 
-    main(ControllerConfig(cell_from_args(args), control_from_args(args), args.task, args.rate,
-                          hand_stale_s=args.hand_stale,
-                          # the controller's own state limit stays below the supervisor's
-                          state_stale_s=min(args.state_stale, ControllerConfig.state_stale_s),
-                          zenoh=zenoh_from_args(args)))
-    return 0
+    return run_service("controller", lambda: ControllerConfig(
+        cell_from_args(args), control_from_args(args), args.task, args.rate,
+        hand_stale_s=args.hand_stale,
+        # the controller's own state limit stays below the supervisor's
+        state_stale_s=min(args.state_stale, ControllerConfig.state_stale_s),
+        zenoh=zenoh_from_args(args)), main, args.log_level)

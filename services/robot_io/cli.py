@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 
 def register(sub) -> None:
@@ -30,19 +29,14 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.common_cli import cell_from_args, zenoh_from_args
+    from services.common_cli import cell_from_args, run_service, zenoh_from_args
     from services.robot_io.service import RobotIOConfig, main
-    from services.runtime import setup_logging
 
-    try:
+    def build() -> RobotIOConfig:
         cell = cell_from_args(args)
-        cfg = RobotIOConfig(cell=cell, robot=args.robot, backend=args.backend,
-                            watchdog_s=args.watchdog_s,
-                            observation_stale_s=args.observation_stale_s,
-                            zenoh=zenoh_from_args(args, cell), stats_out=args.stats_out)
-    except (ValueError, OSError) as exc:
-        print(f"cobotgear robot_io: error: {exc}", file=sys.stderr)
-        return 2
-    setup_logging("robot_io", args.log_level)
-    main(cfg)
-    return 0
+        return RobotIOConfig(cell=cell, robot=args.robot, backend=args.backend,
+                             watchdog_s=args.watchdog_s,
+                             observation_stale_s=args.observation_stale_s,
+                             zenoh=zenoh_from_args(args, cell), stats_out=args.stats_out)
+
+    return run_service("robot_io", build, main, args.log_level)

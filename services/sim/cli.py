@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 
 def register(sub) -> None:
@@ -31,21 +30,16 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from common.config import from_mapping
-    from services.common_cli import cell_from_args, zenoh_from_args
-    from services.runtime import setup_logging
+    from services.common_cli import cell_from_args, run_service, zenoh_from_args
     from services.sim.service import SimServiceConfig, main
     from services.sim.world import SimConfig
 
-    try:
+    def build() -> SimServiceConfig:
         cell = cell_from_args(args)
-        cfg = SimServiceConfig(
+        return SimServiceConfig(
             cell=cell, sim=from_mapping(SimConfig, cell.extra.get("sim", {})),
             zenoh=zenoh_from_args(args, cell), ground_truth_hz=args.ground_truth_hz,
             hand_timeout_s=args.hand_timeout_s, command_timeout_s=args.command_timeout_s,
             start_p_base_m=tuple(args.start_p_base_m), sim_id=args.id)
-    except (ValueError, OSError) as exc:
-        print(f"cobotgear sim: error: {exc}", file=sys.stderr)
-        return 2
-    setup_logging("sim", args.log_level)
-    main(cfg)
-    return 0
+
+    return run_service("sim", build, main, args.log_level)

@@ -29,9 +29,9 @@ def control_from_args(args: argparse.Namespace) -> ControlConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.common_cli import cell_from_args, zenoh_from_args
+    from services.common_cli import cell_from_args, run_service, zenoh_from_args
     from services.supervisor.service import SupervisorConfig, main
 
-    main(SupervisorConfig(cell_from_args(args), control_from_args(args), args.hand_stale,
-                          args.state_stale, zenoh=zenoh_from_args(args)))
-    return 0
+    return run_service("supervisor", lambda: SupervisorConfig(
+        cell_from_args(args), control_from_args(args), args.hand_stale, args.state_stale,
+        zenoh=zenoh_from_args(args)), main, args.log_level)
