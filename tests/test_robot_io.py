@@ -302,6 +302,14 @@ def test_two_robots_are_independent_and_sigint_leaves_the_robot_at_zero(sim, tmp
             states = {r: state_stream(client, r) for r in ("robot0", "robot1")}
             sent1 = client.record(SimCommand, keys.sim_joint_cmd(CELL, "robot1"))
             cmds = {r: Commander(client, r) for r in ("robot0", "robot1")}
+            # A freshly started process may see states flowing out before commands reach it:
+            # wait until robot1's robot_io forwards a command, then let it come to rest.
+            wait_for(lambda: cmds["robot1"].send((0.0,) * 6) or any(
+                c.msg.dq == (0.0,) * 6 for c in sent1), 20.0)
+            n_sent = len(sent1)
+            wait_for(lambda: cmds["robot1"].send((0.0,) * 5 + (-0.01,)) or any(
+                c.msg.dq[5] == -0.01 for c in sent1[n_sent:]), 20.0)
+            for_duration(0.2, 0.002, lambda t: cmds["robot1"].send((0.0,) * 6))
             q0 = {r: q_of(s) for r, s in states.items()}
 
             def both(t: float) -> None:
