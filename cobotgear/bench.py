@@ -106,56 +106,6 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
-def pipeline_case(
-    n_hands: int, n_robots: int, duration_s: float = 12.0, warmup_s: float = 2.0
-) -> dict:
-    """Run a whole cell over Zenoh (`cobotgear up`: synthetic hands, triangle task) and read
-    robot_io's statistics: the command rate and its jitter per robot, and the latency from a
-    hand sample leaving the tracker to the command that used it reaching robot_io."""
-    import dataclasses
-    import json
-    import tempfile
-    from pathlib import Path
-
-    from cobotgear.launcher import UpConfig
-    from cobotgear.launcher import main as up
-    from common.cell import CellConfig
-
-    with tempfile.TemporaryDirectory() as tmp:
-        ep = _free_endpoint()
-        cell = dataclasses.replace(CellConfig.local(n_robots, n_hands), endpoint=ep)
-        cfg = UpConfig(cell, "synthetic", None, "triangle", duration_s, out_dir=Path(tmp))
-        code = up(cfg, quiet=True)
-        per_robot, latency = {}, []
-        for r in cfg.cell.robots:
-            stats = json.loads((Path(tmp) / "stats" / f"{r.name}.json").read_text())
-            periods = np.array(stats["command_period_ns"], dtype=float)
-            t = np.cumsum(periods)
-            periods = periods[t > warmup_s * 1e9] / 1e6
-            per_robot[r.name] = {
-                "rate_hz": round(float(1e3 / periods.mean()), 1) if len(periods) else 0.0,
-                "period_ms_p50": round(float(np.percentile(periods, 50)), 3),
-                "period_ms_p99": round(float(np.percentile(periods, 99)), 3),
-                "jitter_ms_std": round(float(periods.std()), 3),
-            }
-            latency += stats["latency_ns"][len(stats["latency_ns"]) // 6 :]
-    lat = np.array(latency) / 1e6
-    return {
-        "hands": n_hands,
-        "robots": n_robots,
-        "exit_ok": code == 0,
-        "per_robot": per_robot,
-        "latency_ms": {
-            "p50": round(float(np.percentile(lat, 50)), 3),
-            "p99": round(float(np.percentile(lat, 99)), 3),
-            "p99.9": round(float(np.percentile(lat, 99.9)), 3),
-            "n": len(lat),
-        }
-        if len(lat)
-        else {},
-    }
-
-
 def _own_filter_step(v, a, target, a_max, j_max, dt):
     """A small per-joint jerk-limited velocity filter, the alternative the shaper was measured
     against (see common/control/shaper.py): the acceleration that lands on the target when
@@ -210,7 +160,7 @@ def shaper_step(n_steps: int = 20000, seed: int = 2) -> dict:
     }
 
 
-def run(what: str) -> dict:
+def run(what: str, plot: str | None = None) -> dict:
     if what == "core":
         control_step(1, 5000)  # warm-up: caches, allocator and CPU clock settle first
         return {
@@ -227,10 +177,9 @@ def run(what: str) -> dict:
 
         return {"machine": machine(), **geometry()}
     if what == "pipeline":
-        return {
-            "machine": machine(),
-            "cases": {f"{h}x{r}": pipeline_case(h, r) for h, r in ((1, 1), (4, 2), (8, 4))},
-        }
+        from cobotgear import bench_pipeline
+
+        return {"machine": machine(), **bench_pipeline.run(plot)}
     if what == "telemetry":
         from cobotgear import telemetry_bench
 
@@ -240,7 +189,9 @@ def run(what: str) -> dict:
 
 def format_table(fig: dict) -> str:
     if "cases" in fig:
-        return format_pipeline(fig)
+        from cobotgear import bench_pipeline
+
+        return bench_pipeline.format_table(fig)
     if "telemetry" in fig:
         from cobotgear import telemetry_bench
 
@@ -273,26 +224,5 @@ def format_table(fig: dict) -> str:
             f"lock-step simulator, {method} ({ls['scenario']}, {ls['control_hz']} Hz control): "
             f"{ls['simulated_s']} s simulated in {ls['wall_s']} s wall = "
             f"{ls['x_real_time']}x real time"
-        )
-    return "\n".join(lines)
-
-
-def format_pipeline(fig: dict) -> str:
-    m = fig["machine"]
-    lines = [
-        f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}",
-        "",
-        "cell over Zenoh on loopback (hands x robots): command rate per robot, "
-        "hand-to-command latency",
-        f"  {'case':>5}  {'rate Hz (min robot)':>20}  {'period p99 ms':>13}  "
-        f"{'lat p50 ms':>10}  {'lat p99 ms':>10}  {'lat p99.9 ms':>12}",
-    ]
-    for name, c in fig["cases"].items():
-        rates = [r["rate_hz"] for r in c["per_robot"].values()]
-        p99 = max(r["period_ms_p99"] for r in c["per_robot"].values())
-        lat = c["latency_ms"] or {"p50": "-", "p99": "-", "p99.9": "-"}
-        lines.append(
-            f"  {name:>5}  {min(rates):>20}  {p99:>13}  {lat['p50']:>10}  "
-            f"{lat['p99']:>10}  {lat['p99.9']:>12}"
         )
     return "\n".join(lines)

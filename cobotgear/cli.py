@@ -55,7 +55,10 @@ def _toml_value(text: str) -> object:
 def _bench(args: argparse.Namespace) -> int:
     from cobotgear import bench
 
-    figures = bench.run(args.what)
+    if args.plot is not None and args.what != "pipeline":
+        print("cobotgear bench: error: --plot is for the pipeline benchmark", file=sys.stderr)
+        return 2
+    figures = bench.run(args.what, args.plot)
     print(json.dumps(figures, indent=2) if args.json else bench.format_table(figures))
     return 0
 
@@ -155,6 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="print performance figures")
     b.add_argument("what", choices=["core", "pipeline", "geometry", "telemetry"])
     b.add_argument("--json", action="store_true", help="the same figures as JSON")
+    b.add_argument(
+        "--plot",
+        metavar="PNG",
+        default=None,
+        help="pipeline: the latency distribution of each case against its floor, as a PNG",
+    )
     b.set_defaults(func=_bench)
 
     f = sub.add_parser("faults", help="run every fault and attack against a live cell, measured")

@@ -95,9 +95,67 @@ def open_session(cfg: ZenohConfig) -> zenoh.Session:
     return session
 
 
+class Traffic:
+    """What this process took in and put out, and the CPU it spent, from ready to stop.
+
+    Counted by `Latest` (every sample delivered to it, accepted or not), the sim's inbox and
+    `Publisher` (every put). The window opens when the service declares itself alive
+    (`declare_alive`) and closes at its stop signal; the CPU is the process's own over that
+    window, every thread (Zenoh's, the callbacks', the loop's), from the kernel counters that
+    /proc/<pid>/stat shows. `cobotgear bench pipeline` divides one by the other: with
+    `TRAFFIC_DIR_ENV` set, `exit_now` writes these figures there. The counts are bumped from
+    several threads without a lock, so they may miss an increment now and then: a benchmark
+    figure, never a control input.
+    """
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.sent = 0
+        self.name: str | None = None
+        self._open: tuple[float, float, int, int] | None = None  # (wall, cpu, received, sent)
+        self._closed: tuple[float, float, int, int] | None = None
+
+    def _now(self) -> tuple[float, float, int, int]:
+        return (time.monotonic(), time.process_time(), self.received, self.sent)
+
+    def open(self, name: str) -> None:
+        if self._open is None:
+            self.name, self._open = name, self._now()
+
+    def close(self) -> None:
+        if self._open is not None and self._closed is None:
+            self._closed = self._now()
+
+    def figures(self) -> dict | None:
+        """Over the window: wall and CPU seconds, samples received and sent (None: not opened)."""
+        if self._open is None:
+            return None
+        end = self._closed or self._now()
+        wall, cpu, rx, tx = (b - a for a, b in zip(self._open, end))
+        return {
+            "name": self.name,
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "received": rx,
+            "sent": tx,
+        }
+
+    def write(self, directory: str) -> None:
+        fig = self.figures()
+        if fig is not None:
+            path = os.path.join(directory, f"{str(fig['name']).replace('/', '-')}.json")
+            with open(path, "w") as fh:
+                json.dump(fig, fh)
+
+
+TRAFFIC = Traffic()  # this process's
+TRAFFIC_DIR_ENV = "COBOTGEAR_TRAFFIC_DIR"  # where `exit_now` writes TRAFFIC (set by the benches)
+
+
 def declare_alive(
     session: zenoh.Session, cell: str, service: str, instance: str
 ) -> zenoh.LivelinessToken:
+    TRAFFIC.open(f"{service}/{instance}")
     return session.liveliness().declare_token(keys.alive(cell, service, instance))
 
 
@@ -119,6 +177,7 @@ def stop_on_signals(grace_s: float = SHUTDOWN_GRACE_S) -> threading.Event:
         os._exit(1)
 
     def _handler(signum, _frame):
+        TRAFFIC.close()
         if not stop.is_set():
             timer = threading.Timer(grace_s, _force_exit)
             timer.daemon = True
@@ -137,6 +196,12 @@ def exit_now(status: int) -> NoReturn:
     after the loop had stopped (15 ms) in a trial of ten SIGINTs here; nothing in it matters
     once logs and output are flushed.
     """
+    directory = os.environ.get(TRAFFIC_DIR_ENV)
+    if directory:
+        try:
+            TRAFFIC.write(directory)
+        except OSError as exc:
+            print(f"traffic figures not written to {directory}: {exc}", file=sys.stderr)
     logging.shutdown()
     sys.stdout.flush()
     sys.stderr.flush()
@@ -232,6 +297,7 @@ class Latest(Generic[T]):
 
     def callback(self, sample: zenoh.Sample) -> None:
         now = time.monotonic_ns()
+        TRAFFIC.received += 1
         try:
             key = str(sample.key_expr)
             source = source_of(sample)
@@ -302,6 +368,7 @@ class Publisher:
 
     def put(self, payload: bytes) -> None:
         self._sn += 1
+        TRAFFIC.sent += 1
         self._pub.put(payload, source_info=zenoh.SourceInfo(self._id, self._sn))
 
     def undeclare(self) -> None:

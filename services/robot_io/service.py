@@ -144,7 +144,8 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
     wait_s = cfg.watchdog_s / 4
 
     wake = threading.Event()
-    periods = RateStats()
+    periods = RateStats()  # of the commands, at arrival
+    state_periods = RateStats()  # of the states, at publication
 
     def on_command(stamped: Stamped) -> None:  # subscriber thread: one append, never blocks
         periods.tick(stamped.arrival_ns)
@@ -283,9 +284,12 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
                     and d.status not in ("no_observation", "stale_observation")
                 ):
                     last_obs_ns = obs.arrival_ns
-                    state_seq += _publish_state(
+                    published = _publish_state(
                         state_pub, model, robot, obs, state_seq, rejected, log
                     )
+                    if published:
+                        state_seq += 1
+                        state_periods.tick(now_ns)
         finally:
             try:
                 backend.send_action(ZERO6, False)  # the robot is left at zero, never moving
@@ -314,6 +318,7 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
                     "robot": robot,
                     "latency_ns": latency_ns,
                     "command_period_ns": periods.periods_ns[:MAX_RECORDS],
+                    "state_period_ns": state_periods.periods_ns[:MAX_RECORDS],
                     "rejected": all_rejected,
                     "commands_received": received,
                     "commands_forwarded": forwarded,

@@ -43,6 +43,7 @@ from common.messages import (
 )
 from common.robot_model import R_TOOL_DOWN, UR10Model, inverse_kinematics
 from services.runtime import (
+    TRAFFIC,
     Heartbeat,
     Publisher,
     ZenohConfig,
@@ -165,6 +166,7 @@ class _Inbox:
 
     def drain(self, now_ns: int) -> None:
         while (sample := self._sub.try_recv()) is not None:
+            TRAFFIC.received += 1
             try:
                 payload, key = sample.payload.to_bytes(), str(sample.key_expr)
                 source = source_of(sample)
