@@ -115,7 +115,9 @@ class ArmGeometry:
         self._n_hands = 0
         self._hand_ids: list[int] = []
         self._gd = pin.GeometryData(gm)
-        self._active: set[int] = set()
+        self._n_active = 0  # hands whose pairs are active
+        self._results: list = []  # the distance result of each pair, by reference
+        self._placements: list = []  # each hand sphere's placement, by reference
 
     def hull_points(self) -> list[np.ndarray]:
         """Per link (in `links` order), its hull's vertices in its parent joint's frame, m."""
@@ -126,21 +128,36 @@ class ArmGeometry:
         return out
 
     def _ensure_hands(self, n: int) -> None:
-        """One sphere per hand slot, each paired with every link (the model grows, never shrinks)."""
-        if n <= self._n_hands:
-            return
-        for h in range(self._n_hands, n):
-            sphere = coal.Sphere(self.hand_radius_m)
-            gid = self._gm.addGeometryObject(
-                pin.GeometryObject(f"hand{h}", 0, pin.SE3.Identity(), sphere)
-            )
-            self._hand_ids.append(gid)
-            for link in range(self._n_links):
-                self._gm.addCollisionPair(pin.CollisionPair(link, gid))
-        self._n_hands = n
-        self._gd = pin.GeometryData(self._gm)
-        self._gd.deactivateAllCollisionPairs()
-        self._active = set()
+        """One sphere per hand slot, each paired with every link (the model grows, never shrinks).
+
+        The pairs of the first `n` hands are the active ones. The results and the hands'
+        placements are held as references into the geometry data, read and written in place:
+        fetching each from its container costs more than the distance itself.
+        """
+        if n > self._n_hands:
+            for h in range(self._n_hands, n):
+                sphere = coal.Sphere(self.hand_radius_m)
+                gid = self._gm.addGeometryObject(
+                    pin.GeometryObject(f"hand{h}", 0, pin.SE3.Identity(), sphere)
+                )
+                self._hand_ids.append(gid)
+                for link in range(self._n_links):
+                    self._gm.addCollisionPair(pin.CollisionPair(link, gid))
+            self._n_hands = n
+            self._gd = pin.GeometryData(self._gm)
+            self._gd.deactivateAllCollisionPairs()
+            self._n_active = 0
+            res = self._gd.distanceResults
+            self._results = [res[k] for k in range(len(res))]
+            objs = self._gm.geometryObjects
+            self._placements = [objs[g].placement for g in self._hand_ids]
+        if n != self._n_active:
+            gd, L = self._gd, self._n_links
+            for k in range(n * L, self._n_active * L):
+                gd.deactivateCollisionPair(k)
+            for k in range(self._n_active * L, n * L):
+                gd.activateCollisionPair(k)
+            self._n_active = n
 
     def capsule_clearances(self, local: np.ndarray) -> np.ndarray:
         """(n, L): hand sphere (centres `local`, base frame) to each link's capsule, at the
@@ -176,43 +193,32 @@ class ArmGeometry:
         if n == 0:
             return []
         self._ensure_hands(n)
-        gm, gd = self._gm, self._gd
         L = self._n_links
         r = self.hand_radius_m
-        wanted = set(range(n * L))  # every pair of the hands present
-        if wanted != self._active:
-            for k in self._active - wanted:
-                gd.deactivateCollisionPair(k)
-            for k in wanted - self._active:
-                gd.activateCollisionPair(k)
-            self._active = wanted
         local = self.to_base(hands_cell)
-        objs = gm.geometryObjects
-        for h in range(n):
-            objs[self._hand_ids[h]].placement.translation = local[h]
-        pin.updateGeometryPlacements(self.model, self.data, gm, gd, q_rad)
-        pin.computeDistances(gm, gd)
-        res = gd.distanceResults
-        ds = [res[k].min_distance + r for k in range(n * L)]
-        per_hand: list[list[int]] = []
-        for h in range(n):
-            row = ds[h * L : (h + 1) * L]
-            best = min(range(L), key=row.__getitem__)
-            per_hand.append([best] + [k for k in range(L) if k != best and row[k] < reach_m])
-        res = gd.distanceResults
+        for h, placement in enumerate(self._placements[:n]):
+            placement.translation = local[h]
+        pin.updateGeometryPlacements(self.model, self.data, self._gm, self._gd, q_rad)
+        pin.computeDistances(self._gm, self._gd)
+        results = self._results
+        # plain floats from here: numpy's per-call cost on 3-vectors is what this would
+        # otherwise spend its time on
+        ds = [x.min_distance + r for x in results[: n * L]]
         R, t = self._R, self._t
         Rl = None if R is None else R.tolist()
         tl = None if t is None else t.tolist()
         links, joints = self.links, self.link_joints
         out: list[tuple[Pair, ...]] = []
         for h in range(n):
+            row = ds[h * L : (h + 1) * L]
+            best = row.index(min(row))
             cx, cy, cz = local[h].tolist()
             found = []
-            for k in per_hand[h]:
-                # plain floats from here: numpy's per-call cost on 3-vectors is what this loop
-                # would otherwise spend its time on
-                result = res[h * L + k]
-                d = result.min_distance + r
+            for k in range(L):
+                d = row[k]
+                if d >= reach_m and k != best:
+                    continue
+                result = results[h * L + k]
                 px, py, pz = result.getNearestPoint1().tolist()
                 vx, vy, vz = cx - px, cy - py, cz - pz
                 nv = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -235,9 +241,14 @@ class ArmGeometry:
                         r2[0] * nx + r2[1] * ny + r2[2] * nz,
                     )
                 found.append(Pair(links[k], joints[k], d, (px, py, pz), (nx, ny, nz), d - r))
-            found.sort(key=lambda pr: pr.d_m)
+            if len(found) > 1:
+                found.sort(key=_distance)
             out.append(tuple(found))
         return out
+
+
+def _distance(pair: Pair) -> float:
+    return pair.d_m
 
 
 __all__ = ["ArmGeometry", "Pair", "enclosing_capsule"]

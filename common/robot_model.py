@@ -10,7 +10,7 @@ no conversion is needed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -21,6 +21,7 @@ from common.assets import ur10_urdf_path
 from common.config import ControlConfig
 
 TCP_FRAME = "tool0"
+_LWA = pin.LOCAL_WORLD_ALIGNED
 N_JOINTS = 6
 # The guarded part of the arm, as a polyline from the TCP back to the elbow through the wrist
 # joint centres: tool0 → wrist_3 → wrist_2 → wrist_1 → elbow (the forearm is the last segment).
@@ -29,7 +30,11 @@ BODY_JOINTS = ("wrist_3_joint", "wrist_2_joint", "wrist_1_joint", "elbow_joint")
 
 @dataclass(frozen=True, slots=True)
 class Kinematics:
-    """TCP kinematics at one joint state, cell frame."""
+    """TCP kinematics at one joint state, cell frame.
+
+    `svd` and `body_cell` are computed on first use (the SVD is a third of the cost of the rest,
+    and a step with no hand near, in free-drive or stopped, never reads it).
+    """
 
     q_rad: np.ndarray  # (6,) joint positions
     dq_rad_s: np.ndarray  # (6,) joint velocities
@@ -38,10 +43,32 @@ class Kinematics:
     J_cell: np.ndarray  # (6, 6) TCP Jacobian, rows [v; ω] in the cell frame at the TCP
     v_cell_tcp: np.ndarray  # (3,) m/s, TCP linear velocity J[:3] @ dq
     p_cell_base: np.ndarray  # (3,) m, the robot's base origin
-    body_cell: tuple[tuple[float, float, float], ...]  # the guarded polyline, see BODY_JOINTS
     J_spatial_cell: np.ndarray  # (6, 6) column j: joint j's twist [v at the cell origin; ω],
     # cell frame; a point p of a link moved by joints 0..k−1 has velocity Σ_{j<k} (v_j + ω_j × p)·q̇_j
-    svd: tuple[np.ndarray, np.ndarray, np.ndarray]  # J_cell = U·diag(S)·Vt, computed once
+    _model: UR10Model = field(repr=False, compare=False)
+    _svd: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(
+        default=None, repr=False, compare=False
+    )
+    _body: tuple[tuple[float, float, float], ...] | None = field(
+        default=None, repr=False, compare=False
+    )
+
+    @property
+    def svd(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """J_cell = U·diag(S)·Vt (ValueError if LAPACK fails)."""
+        if self._svd is None:
+            U, S, Vt, info = lapack.dgesdd(self.J_cell)  # numpy's svd costs twice as much
+            if info != 0:
+                raise ValueError(f"SVD of the Jacobian failed (LAPACK info {info})")
+            object.__setattr__(self, "_svd", (U, S, Vt))
+        return self._svd  # type: ignore[return-value]
+
+    @property
+    def body_cell(self) -> tuple[tuple[float, float, float], ...]:
+        """The guarded polyline tool0 → wrist joints → elbow (see BODY_JOINTS), cell frame."""
+        if self._body is None:
+            object.__setattr__(self, "_body", self._model.body_points(self.q_rad))
+        return self._body  # type: ignore[return-value]
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +133,12 @@ class UR10Model:
         self._identity = yaw_rad == 0.0 and not self.p_cell_base.any()
         self._R6 = np.zeros((6, 6))
         self._R6[:3, :3] = self._R6[3:, 3:] = self.R_cell_base
+        # The adjoint taking a twist [v at the base origin; ω] to [v at the cell origin; ω], both
+        # in cell axes: v_cell = R·v + t × (R·ω).
+        tx, ty, tz = self.p_cell_base.tolist()
+        skew = np.array([[0.0, -tz, ty], [tz, 0.0, -tx], [-ty, tx, 0.0]])
+        self._Ad = self._R6.copy()
+        self._Ad[:3, 3:] = skew @ self.R_cell_base
         self._geometries: dict[float, ArmGeometry] = {}
 
     def geometry(self, hand_radius_m: float) -> ArmGeometry:
@@ -119,41 +152,43 @@ class UR10Model:
     def kinematics(self, q_rad: np.ndarray, dq_rad_s: np.ndarray) -> Kinematics:
         q = finite_array("q_rad", q_rad, (N_JOINTS,))
         dq = finite_array("dq_rad_s", dq_rad_s, (N_JOINTS,))
+        model, data = self.model, self.data
         # computeJointJacobians runs forward kinematics and fills every joint's spatial Jacobian
         # (data.J, which the whole-arm law needs); the TCP's is read off it.
-        pin.computeJointJacobians(self.model, self.data, q)
-        oMf = pin.updateFramePlacement(self.model, self.data, self.tcp_id)
-        J = pin.getFrameJacobian(self.model, self.data, self.tcp_id, pin.LOCAL_WORLD_ALIGNED)
-        Js = self.data.J.copy()
-        p, R = oMf.translation, oMf.rotation
-        oMi = self.data.oMi
-        body = [p.tolist()] + [oMi[j].translation.tolist() for j in self._body_ids]
+        pin.computeJointJacobians(model, data, q)
+        oMf = pin.updateFramePlacement(model, data, self.tcp_id)
+        J = pin.getFrameJacobian(model, data, self.tcp_id, _LWA)
+        Js = data.J.copy()
         if not self._identity:
-            Rb, tb = self.R_cell_base, self.p_cell_base
-            p = tb + Rb @ p
-            R = Rb @ R
+            p = self.p_cell_base + self.R_cell_base @ oMf.translation
+            R = self.R_cell_base @ oMf.rotation
             J = self._R6 @ J
-            w = Rb @ Js[3:]
-            # v at the cell origin of a twist about the cell point tb: R·v_base + tb × ω_cell
-            Js = np.vstack((Rb @ Js[:3] + np.cross(tb, w, axis=0), w))
-            body = [(tb + Rb @ np.array(b)).tolist() for b in body]
+            Js = self._Ad @ Js
         else:
-            p, R = p.copy(), R.copy()
-        U, S, Vt, info = lapack.dgesdd(J)  # numpy's svd costs twice as much on a 6×6
-        if info != 0:
-            raise ValueError(f"SVD of the Jacobian failed (LAPACK info {info})")
-        return Kinematics(
-            q,
-            dq,
-            p,
-            R,
-            J,
-            J[:3] @ dq,
-            self.p_cell_base,
-            tuple((b[0], b[1], b[2]) for b in body),
-            Js,
-            (U, S, Vt),
-        )
+            p, R = oMf.translation.copy(), oMf.rotation.copy()
+        return Kinematics(q, dq, p, R, J, J[:3] @ dq, self.p_cell_base, Js, self)
+
+    def body_points(self, q_rad: np.ndarray) -> tuple[tuple[float, float, float], ...]:
+        """The guarded polyline at `q_rad` (see BODY_JOINTS), cell frame."""
+        pin.forwardKinematics(self.model, self.data, q_rad)
+        oMf = pin.updateFramePlacement(self.model, self.data, self.tcp_id)
+        oMi = self.data.oMi
+        body = [oMf.translation] + [oMi[j].translation for j in self._body_ids]
+        if not self._identity:
+            body = [self.p_cell_base + self.R_cell_base @ b for b in body]
+        return tuple((float(b[0]), float(b[1]), float(b[2])) for b in body)
+
+    def tcp_motion(self, q_rad: np.ndarray, dq_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The TCP's position (m) and linear velocity (m/s) in the cell frame, and nothing else:
+        what a RobotState carries, at a sixth of the cost of `kinematics`."""
+        q = finite_array("q_rad", q_rad, (N_JOINTS,))
+        dq = finite_array("dq_rad_s", dq_rad_s, (N_JOINTS,))
+        pin.forwardKinematics(self.model, self.data, q, dq)
+        oMf = pin.updateFramePlacement(self.model, self.data, self.tcp_id)
+        v = pin.getFrameVelocity(self.model, self.data, self.tcp_id, _LWA).linear
+        if self._identity:
+            return oMf.translation.copy(), v
+        return self.p_cell_base + self.R_cell_base @ oMf.translation, self.R_cell_base @ v
 
     def solve(self, kin: Kinematics, twist_cell: np.ndarray, cfg: ControlConfig) -> Solution:
         """Joint velocities realising `twist_cell` = [v (m/s); ω (rad/s)] at the TCP.

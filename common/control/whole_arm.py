@@ -60,10 +60,28 @@ from common.control.bands import Band
 from common.control.vec3 import ZERO, Vec3, add, clamp_norm, norm, scale, sub, unit, vec
 from common.robot_model import Kinematics, UR10Model, singularity_terms
 
-_COLS = np.arange(6)
-_EYE6 = np.eye(6)
+# [x]× = Σ_k x_k E_k: row k of _SKEW is E_k flattened, so X @ _SKEW is every point's [x]×
+_SKEW = np.array(
+    (
+        (0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0),
+        (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0),
+        (0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    )
+)
+_JOINT_MASKS = np.array([[1.0 if j < k else 0.0 for j in range(6)] for k in range(7)])
 _NO_LOWER = -1e30
-_W_ROWS = np.array((1.0, 1.0, 1.0, 0.0, 0.0, 0.0))
+_NO_ROWS = np.zeros((0, 6))
+
+
+class _OrientationWeights(dict):
+    """w_ori -> the TCP task's row weights (1, 1, 1, w_ori, w_ori, w_ori), built once each."""
+
+    def __missing__(self, w_ori: float) -> np.ndarray:
+        rows = self[w_ori] = np.array((1.0, 1.0, 1.0, w_ori, w_ori, w_ori))
+        return rows
+
+
+_W_ROWS_ORI = _OrientationWeights()
 
 
 def stop_distance_m(cfg: ControlConfig) -> float:
@@ -85,22 +103,27 @@ def approach_bound(d_m: float, cfg: ControlConfig) -> float:
     return cfg.approach_speed_m_s * (d_m - d_stop) / (cfg.d_at_m - d_stop)
 
 
-def approach_bounds(d_m: np.ndarray, cfg: ControlConfig) -> np.ndarray:
-    """`approach_bound` for an array of distances."""
+def approach_bounds(d_m: Sequence[float], cfg: ControlConfig) -> list[float]:
+    """`approach_bound` for each distance (plain floats: a step has a few, where numpy's
+    per-call cost is most of the work)."""
+    d_at, speed = cfg.d_at_m, cfg.approach_speed_m_s
     d_stop = stop_distance_m(cfg)
-    inside = cfg.approach_speed_m_s * np.clip((d_m - d_stop) / (cfg.d_at_m - d_stop), 0.0, 1.0)
-    outside = cfg.approach_speed_m_s + np.sqrt(
-        2.0 * cfg.approach_decel_m_s2 * np.maximum(d_m - cfg.d_at_m, 0.0)
-    )
-    return np.where(d_m >= cfg.d_at_m, outside, inside)
+    two_a = 2.0 * cfg.approach_decel_m_s2
+    span = d_at - d_stop
+    out = []
+    for d in d_m:
+        if d >= d_at:
+            out.append(speed + math.sqrt(two_a * (d - d_at)))
+        elif d <= d_stop:
+            out.append(0.0)
+        else:
+            out.append(speed * (d - d_stop) / span)
+    return out
 
 
-def entry_fades(d_m: np.ndarray, cfg: ControlConfig) -> np.ndarray:
-    """`entry_fade` for an array of distances."""
-    if cfg.d_at_band_m <= 0.0:
-        return (d_m < cfg.d_at_m).astype(float)
-    s = np.clip((cfg.d_at_m - d_m) / cfg.d_at_band_m, 0.0, 1.0)
-    return s * s * (3.0 - 2.0 * s)
+def entry_fades(d_m: Sequence[float], cfg: ControlConfig) -> list[float]:
+    """`entry_fade` for each distance."""
+    return [entry_fade(d, cfg) for d in d_m]
 
 
 def entry_fade(d_m: float, cfg: ControlConfig) -> float:
@@ -122,23 +145,15 @@ def point_jacobians(kin: Kinematics, pairs: Sequence[Pair]) -> np.ndarray:
     """(m, 3, 6): the linear velocity Jacobian of each pair's closest point, cell frame.
 
     Column j of P(x) is v_j + ω_j × x for the joints j that move the link (kin.J_spatial_cell),
-    zero for the others. ω × x is linear in x, Σ_k x_k (ω × e_k), so every point's Jacobian is
-    one tensor contraction of the points with three matrices built once.
+    zero for the others. ω × x = −[x]× ω, and [x]× is linear in x, so all the points' Jacobians
+    are two matrix products: the skew matrices of every point at once, then V − [x]× W.
     """
     Js = kin.J_spatial_cell
-    X = np.array([p.p_cell for p in pairs], dtype=float).reshape(-1, 3)
-    K = np.array([p.joints for p in pairs])
-    wx, wy, wz = Js[3], Js[4], Js[5]
-    zero = np.zeros(6)
-    C = np.array(
-        (
-            (zero, wz, -wy),  # ω × e_x
-            (-wz, zero, wx),  # ω × e_y
-            (wy, -wx, zero),  # ω × e_z
-        )
-    )  # (3, 3, 6)
-    P = Js[:3] + np.tensordot(X, C, axes=(1, 0))
-    return P * (K[:, None] > _COLS)[:, None, :]
+    m = len(pairs)
+    X = np.array([p.p_cell for p in pairs], dtype=float).reshape(m, 3)
+    skew = (X @ _SKEW).reshape(m, 3, 3)  # [x]× of every point
+    P = Js[:3] - skew @ Js[3:]
+    return P * _JOINT_MASKS[[p.joints for p in pairs]][:, None, :]
 
 
 def reference_rates(kin: Kinematics, v_pc: Vec3, cfg: ControlConfig) -> np.ndarray:
@@ -263,96 +278,107 @@ def solve(
 
     U, S, Vt = kin.svd
     cond, slow, lam2 = singularity_terms(S, cfg)
-    v_task = scale(slow, v_pc)
-    t = np.array((v_task[0], v_task[1], v_task[2], *(omega * slow)))
-    twist_pc = np.array((v_pc[0], v_pc[1], v_pc[2], 0.0, 0.0, 0.0))
-    dq_ref = Vt.T @ ((S / (S * S + lam2)) * (U.T @ twist_pc))  # = reference_rates(kin, v_pc)
+    o0, o1, o2 = (omega * slow).tolist()
+    t = np.array((slow * v_pc[0], slow * v_pc[1], slow * v_pc[2], o0, o1, o2))
 
-    dq = kin.dq_rad_s
     m = len(guarded)
-    P = point_jacobians(kin, guarded) if m else np.zeros((0, 3, 6))
-    N = np.array([p.n_cell for p in guarded]).reshape(-1, 3)
-    D = np.array([p.d_m for p in guarded])
     repulsions: list[Repulsion] = []
     w_bar = 0.0
     H = np.zeros((6, 6))
     f = np.zeros(6)
+    if m:
+        P = point_jacobians(kin, guarded)
+        N = np.array([p.n_cell for p in guarded], dtype=float)
+        D = [p.d_m for p in guarded]
     if task:
         # Eq. (4) for every task pair at once; eqs. (5)–(10) at each hand's nearest pair.
-        rows = np.array([i for i, _, _ in task])
-        Pt, Nt = P[rows], N[rows]
-        rho = np.maximum(D[rows], 0.0)
-        w = np.exp(-cfg.tau_per_m * rho) * entry_fades(D[rows], cfg)
-        v_point = Pt @ dq  # (k, 3): each point's velocity
-        F = (-cfg.k_ca1_m3_s / np.maximum(rho, apf.D_FLOOR_M) ** 2)[:, None] * Nt
+        twist_pc = np.array((v_pc[0], v_pc[1], v_pc[2], 0.0, 0.0, 0.0))
+        dq_ref = Vt.T @ ((S / (S * S + lam2)) * (U.T @ twist_pc))  # = reference_rates(kin, v_pc)
+        rows = [i for i, _, _ in task]
+        Pt = P[rows]
+        rho = [max(D[i], 0.0) for i in rows]
+        w = [
+            math.exp(-cfg.tau_per_m * r) * e
+            for r, e in zip(rho, entry_fades([D[i] for i in rows], cfg))
+        ]
+        v_point = (Pt @ kin.dq_rad_s).tolist()  # (k, 3): each point's velocity
         # Eq. (4) pushes a point back from a hand the task drives it at, in proportion to how
         # fast (all of it from the TCP speed limit on). The paper's push acts at any speed; with
         # the constraints holding the arm off the hand it only held an arm whose goal lies near a
         # hand off that goal (measured: `triangle` with a hand 19 cm from B never reached B, the
         # TCP settled 3 cm short) and shook one circling it. A hand that comes at an arm the task
         # does not drive at it meets no push: the arm holds, and hands over in free-drive at dACT.
-        intended = Pt @ dq_ref  # (k, 3): each point's velocity under the task alone
-        toward = np.einsum("kj,kj->k", intended, Nt) / cfg.v_tcp_max_m_s
-        F *= np.clip(toward, 0.0, 1.0)[:, None]
+        intended = (Pt @ dq_ref).tolist()  # (k, 3): each point's velocity under the task alone
         n_rg = unit(sub(p_goal, p_tcp)) or ZERO
         p_base = vec(kin.p_cell_base)
         blend = math.radians(cfg.straight_at_deg)
+        v_lim, k_ca1, k_rep = cfg.v_tcp_max_m_s, cfg.k_ca1_m3_s, cfg.k_rep
+        targets = []
         for r, (i, j, first) in enumerate(task):
-            if not first or w[r] <= 0.0:
-                continue
-            pr, ob = guarded[i], obstacles[j]
-            h = motion(vec(v_point[r]), vec(intended[r]), cfg)
-            rep = apf.repulsion_terms(
-                ob.id,
-                bands[ob.id].kind,
-                pr.n_cell,
-                float(rho[r]),
-                h,
-                n_rg,
-                sub(p_base, pr.p_cell),
-                cfg,
-                True,
-                blend,
-            )
-            # The rotational terms take the arm round a hand it is driven at: they fade with the
-            # speed the task drives the point at (all of them from the TCP speed limit on), so an
-            # arm at its goal beside a hand is not shaken round it (measured: a hand beside the
-            # forearm at B kept the arm circling B at 0.3 rad/s in type 1).
-            drive = min(1.0, norm(vec(intended[r])) / cfg.v_tcp_max_m_s)
-            F[r] = add(vec(F[r]), scale(drive, add(rep.f_rep2, rep.f_rep3)))
-            repulsions.append(rep)
-        # a pair's push adds at most the TCP speed limit (never the ramped one: avoidance first)
-        with np.errstate(divide="ignore"):
-            cap = np.where(w > 0.0, cfg.v_tcp_max_m_s / w, 0.0)
-        nF = np.linalg.norm(F, axis=1)
-        F *= np.minimum(1.0, cap / np.maximum(nF, 1e-12))[:, None]
-        targets = v_point + cfg.k_rep * F  # eq. (12) at each point
-        sw = np.sqrt(w)
-        Q = (Pt * sw[:, None, None]).reshape(-1, 6)
+            n = guarded[i].n_cell
+            vi = intended[r]
+            toward = (vi[0] * n[0] + vi[1] * n[1] + vi[2] * n[2]) / v_lim
+            push = -k_ca1 / max(rho[r], apf.D_FLOOR_M) ** 2 * min(1.0, max(0.0, toward))
+            F = scale(push, n)
+            if first and w[r] > 0.0:
+                pr, ob = guarded[i], obstacles[j]
+                h = motion(vec(v_point[r]), vec(vi), cfg)
+                rep = apf.repulsion_terms(
+                    ob.id,
+                    bands[ob.id].kind,
+                    pr.n_cell,
+                    rho[r],
+                    h,
+                    n_rg,
+                    sub(p_base, pr.p_cell),
+                    cfg,
+                    True,
+                    blend,
+                )
+                # The rotational terms take the arm round a hand it is driven at: they fade with
+                # the speed the task drives the point at (all of them from the TCP speed limit
+                # on), so an arm at its goal beside a hand is not shaken round it (measured: a
+                # hand beside the forearm at B kept the arm circling B at 0.3 rad/s in type 1).
+                drive = min(1.0, norm(vec(vi)) / v_lim)
+                F = add(F, scale(drive, add(rep.f_rep2, rep.f_rep3)))
+                repulsions.append(rep)
+            # a pair's push adds at most the TCP speed limit (never the ramped one: avoidance
+            # first)
+            nF = norm(F)
+            if w[r] > 0.0 and nF * w[r] > v_lim:
+                F = scale(v_lim / (w[r] * nF), F)
+            vp = v_point[r]
+            sw = math.sqrt(w[r])
+            targets += [  # eq. (12) at each point, weighted
+                sw * (vp[0] + k_rep * F[0]),
+                sw * (vp[1] + k_rep * F[1]),
+                sw * (vp[2] + k_rep * F[2]),
+            ]
+        Q = (Pt * np.sqrt(w)[:, None, None]).reshape(-1, 6)
         H += Q.T @ Q
-        f -= Q.T @ (targets * sw[:, None]).reshape(-1)
-        w_bar = float(w.max())
+        f -= Q.T @ np.array(targets)
+        w_bar = max(w)
     J = kin.J_cell
-    w_rows = _W_ROWS.copy()
-    w_rows[3:] = cfg.w_ori
-    Jw = J * ((1.0 - w_bar) * w_rows)[:, None]
-    H += J.T @ Jw + ((1.0 - w_bar) * lam2 + cfg.w_damping) * _EYE6
+    w_task = 1.0 - w_bar
+    Jw = J * (w_task * _W_ROWS_ORI[cfg.w_ori])[:, None]
+    H += J.T @ Jw
+    H.flat[::7] += w_task * lam2 + cfg.w_damping
     f -= Jw.T @ t
 
     lo, hi = model.joint_bounds(kin.q_rad, cfg)
     if m:
         A = np.einsum("mk,mkj->mj", N, P)
         u = approach_bounds(D, cfg)
-        upper = np.concatenate((hi, u))
-        lower = np.concatenate((lo, np.full(m, _NO_LOWER)))
+        upper = np.array(hi + u)
+        lower = np.array(lo + [_NO_LOWER] * m)
     else:
-        A, u = np.zeros((0, 6)), np.zeros(0)
+        A, u = _NO_ROWS, []
         upper, lower = np.array(hi), np.array(lo)
     x, _, exitflag, info_qp = daqp.solve(H, f, A, upper, lower)
     solved = exitflag >= 1
     if not solved:
         x = np.zeros(6)
-    limited = solved and bool(np.any(np.abs(info_qp["lam"]) > 1e-12))
+    limited = solved and max(abs(v) for v in info_qp["lam"].tolist()) > 1e-12
     f_rep = ZERO
     for rep in repulsions:
         f_rep = add(f_rep, rep.f_rep)
@@ -368,7 +394,7 @@ def solve(
         m,
         solved,
         A,
-        u,
+        np.array(u),
     )
 
 
