@@ -72,6 +72,30 @@ class Kinematics:
 
 
 @dataclass(frozen=True, slots=True)
+class PointSpeeds:
+    """At one joint state: the linear velocity Jacobian (robot base axes) of every joint origin
+    and of the TCP, stacked (3 rows each, the TCP's last), and the TCP's position. How fast each
+    of those points moves at some joint velocities is then one matrix product."""
+
+    rows: np.ndarray  # (3·(joints + 1), 6)
+    p_cell_tcp: np.ndarray  # (3,) m, cell frame
+    R_cell_base: np.ndarray  # (3, 3): base axes → cell axes
+
+    def max_m_s(self, dq_rad_s: np.ndarray) -> float:
+        """The fastest of the points' speeds at `dq_rad_s` (rad/s), m/s."""
+        v = (self.rows @ dq_rad_s).tolist()
+        return math.sqrt(
+            max(
+                v[i] * v[i] + v[i + 1] * v[i + 1] + v[i + 2] * v[i + 2] for i in range(0, len(v), 3)
+            )
+        )
+
+    def v_cell_tcp(self, dq_rad_s: np.ndarray) -> np.ndarray:
+        """The TCP's linear velocity (m/s, cell frame) at `dq_rad_s`."""
+        return self.R_cell_base @ (self.rows[-3:] @ dq_rad_s)
+
+
+@dataclass(frozen=True, slots=True)
 class Solution:
     """Result of `UR10Model.solve`: the command actually to send, and why it is what it is."""
 
@@ -262,16 +286,21 @@ class UR10Model:
         Over the TCP and every joint's origin. A link's points move affinely along it, so a
         polyline through these points moves no faster anywhere than at one of them.
         """
-        q = finite_array("q_rad", q_rad, (N_JOINTS,))
         dq = finite_array("dq_rad_s", dq_rad_s, (N_JOINTS,))
-        pin.forwardKinematics(self.model, self.data, q, dq)
-        frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        v = [
-            float(np.linalg.norm(pin.getVelocity(self.model, self.data, j, frame).linear))
-            for j in range(1, self.model.njoints)
-        ]
-        tcp = pin.getFrameVelocity(self.model, self.data, self.tcp_id, frame).linear
-        return max(max(v), float(np.linalg.norm(tcp)))
+        return self.point_speeds(q_rad).max_m_s(dq)
+
+    def point_speeds(self, q_rad: np.ndarray) -> PointSpeeds:
+        """The velocity Jacobians of the points `max_point_speed_m_s` looks at, at `q_rad`, and
+        the TCP's position: for a gate that checks many commands against one joint sample."""
+        q = finite_array("q_rad", q_rad, (N_JOINTS,))
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        oMf = pin.updateFramePlacement(model, data, self.tcp_id)
+        rows = [pin.getJointJacobian(model, data, j, _LWA)[:3] for j in range(1, model.njoints)]
+        rows.append(pin.getFrameJacobian(model, data, self.tcp_id, _LWA)[:3])
+        p = oMf.translation
+        p = p.copy() if self._identity else self.p_cell_base + self.R_cell_base @ p
+        return PointSpeeds(np.concatenate(rows), p, self.R_cell_base)
 
     def _dq_max(self, cfg: ControlConfig) -> list[float]:
         key = cfg.dq_limit_rad_s

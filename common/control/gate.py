@@ -24,7 +24,7 @@ import numpy as np
 
 from common.config import check_range
 from common.modes import MOVING_MODES, Mode
-from common.robot_model import UR10Model
+from common.robot_model import PointSpeeds, UR10Model
 
 ZERO6 = np.zeros(6)
 
@@ -86,23 +86,24 @@ def command_fault(
     model: UR10Model | None = None,
     q_rad: np.ndarray | None = None,
     speed_limit_m_s: float | None = None,
+    speeds: PointSpeeds | None = None,
 ) -> str | None:
     """Why `cmd` (a JointVelocityCommand) may not be forwarded to `robot`, or None.
 
     Finiteness and |dq| <= 10 rad/s were proved by decode; the limits here are the arm's own
-    and, with `model` and `q_rad`, the speed of its fastest point.
+    and, with `model` and `q_rad` (or `speeds`, `model.point_speeds(q_rad)` computed once for
+    the joint sample), the speed of its fastest point.
     """
     if cmd.robot != robot:
         return WRONG_ROBOT
     for v, lim in zip(cmd.dq, dq_limit_rad_s):
         if not -lim <= v <= lim:
             return OVER_LIMIT
-    if (
-        model is not None
-        and q_rad is not None
-        and speed_limit_m_s is not None
-        and model.max_point_speed_m_s(q_rad, np.asarray(cmd.dq)) > speed_limit_m_s
-    ):
+    if speed_limit_m_s is None:
+        return None
+    if speeds is None and model is not None and q_rad is not None:
+        speeds = model.point_speeds(q_rad)
+    if speeds is not None and speeds.max_m_s(np.array(cmd.dq)) > speed_limit_m_s:
         return TOO_FAST
     return None
 

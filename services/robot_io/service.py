@@ -50,7 +50,7 @@ from common.messages import (
     Stamped,
     encode,
 )
-from common.robot_model import UR10Model
+from common.robot_model import PointSpeeds, UR10Model
 from services.robot_io.backend import BACKENDS, Backend, Observation, make_backend, ur_config
 from services.runtime import (
     Heartbeat,
@@ -197,6 +197,7 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
         shaper = JointShaper(cfg.control)
         braked = REST  # what was last sent, for braking to zero
         q_obs: np.ndarray | None = None
+        speeds: PointSpeeds | None = None  # at q_obs: the gate's and the RobotState's kinematics
         sent: tuple[str, bool, tuple[float, ...]] | None = None
         state_seq = 0
         try:
@@ -208,15 +209,16 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
                 obs = backend.get_observation()
                 cmd = commands.get(robot)
                 new_cmd = cmd is not None and cmd.arrival_ns != last_cmd_ns
-                if obs is not None:
+                if obs is not None and obs.q_rad is not q_obs:
                     q_obs = obs.q_rad
+                    speeds = _point_speeds(model, robot, obs, rejected, log)
                 if cmd is not None and new_cmd:
                     last_cmd_ns = cmd.arrival_ns
                     fault = (
                         TWO_PUBLISHERS
                         if commands.conflict(robot, now_ns)
                         else command_fault(
-                            cmd.msg, robot, gate.dq_limit_rad_s, model, q_obs, speed_limit
+                            cmd.msg, robot, gate.dq_limit_rad_s, model, q_obs, speed_limit, speeds
                         )
                     )
                     if fault is None and now_ns - cmd.arrival_ns > watchdog_ns:
@@ -284,8 +286,8 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
                     and d.status not in ("no_observation", "stale_observation")
                 ):
                     last_obs_ns = obs.arrival_ns
-                    published = _publish_state(
-                        state_pub, model, robot, obs, state_seq, rejected, log
+                    published = speeds is not None and _publish_state(
+                        state_pub, speeds, robot, obs, state_seq, rejected, log
                     )
                     if published:
                         state_seq += 1
@@ -329,25 +331,38 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
         )
 
 
+def _point_speeds(
+    model: UR10Model, robot: str, obs: Observation, rejected: Counter[str], log: logging.Logger
+) -> PointSpeeds | None:
+    """The kinematics of a joint sample, once per sample: the gate checks every command against
+    it and the RobotState carries its TCP (None: the sample is not finite, counted)."""
+    try:
+        return model.point_speeds(obs.q_rad)
+    except ValueError as exc:
+        if rejected["bad_observation"] == 0:
+            log.warning("%s: joint sample unusable (%s)", robot, exc)
+        rejected["bad_observation"] += 1
+        return None
+
+
 def _publish_state(
     pub,
-    model: UR10Model,
+    speeds: PointSpeeds,
     robot: str,
     obs: Observation,
     seq: int,
     rejected: Counter[str],
     log: logging.Logger,
-) -> int:
-    """Publish the RobotState of `obs`; 1 if published, 0 if the sample made no valid state."""
+) -> bool:
+    """Publish the RobotState of `obs` (its kinematics `speeds`); False if it made none."""
     try:
-        kin = model.kinematics(obs.q_rad, obs.dq_rad_s)
         # tuples of floats take the checks' fast path
         msg = RobotState(
             robot,
             tuple(obs.q_rad.tolist()),
             tuple(obs.dq_rad_s.tolist()),
-            tuple(kin.p_cell_tcp.tolist()),
-            tuple(kin.v_cell_tcp.tolist()),
+            tuple(speeds.p_cell_tcp.tolist()),
+            tuple(speeds.v_cell_tcp(obs.dq_rad_s).tolist()),
             seq=seq,
             t_ns=time.time_ns(),
         )
@@ -357,6 +372,6 @@ def _publish_state(
                 "%s: joint sample makes no valid RobotState (%s); not published", robot, exc
             )
         rejected["bad_observation"] += 1
-        return 0
+        return False
     pub.put(encode(msg))
-    return 1
+    return True
