@@ -12,10 +12,13 @@ what its service subscribes to and puts out what its service publishes:
 * robot_io/robot: a RobotState per SimJoints, a SimCommand per command (in the subscriber
   callback: no loop between them), takes in its RobotMode; it measures the latency of each new
   hand stamp as robot_io does;
-* supervisor: a RobotMode per RobotState; takes in hands, goals and heartbeats;
-* controller: a command per RobotState, and per HandPose one to the first robot (the robot the
-  launcher's synthetic hands work with), carrying the newest hand stamp; goals at 10 Hz and
-  control telemetry at 50 Hz per robot; takes in modes.
+* supervisor: a RobotMode on a RobotState once `[supervisor] mode_period_s` has passed since the
+  robot's last (the supervisor's rate with no change of mode); takes in hands, goals and
+  heartbeats;
+* controller: a command per RobotState, and per HandPose one to a robot (hand i's to robot
+  i mod the robots: about as many as the cell makes for the hands near its robots), carrying
+  the newest hand stamp; goals at 10 Hz and control telemetry at 50 Hz per robot; takes in
+  modes.
 
 Every process puts a Heartbeat at `[rates] heartbeat_hz` from its loop, and declares its
 liveliness token once subscribed, as the services do. The work a process does per sample is
@@ -48,6 +51,7 @@ from services.runtime import (
     open_session,
     stop_on_signals,
 )
+from services.supervisor.service import SupervisorConfig
 
 KINDS = ("tracker", "sim", "robot_io", "supervisor", "controller")
 Q0 = (1.57, -1.2, 1.5, -1.87, -1.57, 0.0)
@@ -208,8 +212,16 @@ def run(kind: str, instance: str, cell: CellConfig, stop: threading.Event) -> di
                 for r in robots
             }
 
+            period_s = float(
+                cell.table("supervisor").get("mode_period_s", SupervisorConfig.mode_period_s)
+            )
+            last = {r: 0.0 for r in robots}
+
             def on_state(sample: zenoh.Sample) -> None:
-                modes[_unpack(sample)["robot"]].put()
+                robot, now = _unpack(sample)["robot"], time.monotonic()
+                if now - last[robot] >= period_s:
+                    last[robot] = now
+                    modes[robot].put()
 
             subs = [
                 s.declare_subscriber(keys.all_hand_poses(c), _unpack),
@@ -245,10 +257,12 @@ def run(kind: str, instance: str, cell: CellConfig, stop: threading.Event) -> di
                 for r in robots
             }
             newest = [0]
+            robot_of = {h: robots[i % len(robots)] for i, h in enumerate(hands)}
 
             def on_hand(sample: zenoh.Sample) -> None:
-                newest[0] = max(newest[0], _unpack(sample)["t_ns"])
-                cmd[robots[0]].put(hand_t_ns=newest[0])
+                pose = _unpack(sample)
+                newest[0] = max(newest[0], pose["t_ns"])
+                cmd[robot_of.get(pose["hand"], robots[0])].put(hand_t_ns=newest[0])
 
             def on_state(sample: zenoh.Sample) -> None:
                 cmd[_unpack(sample)["robot"]].put(hand_t_ns=newest[0])

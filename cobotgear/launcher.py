@@ -266,7 +266,8 @@ def plan(cfg: UpConfig) -> list[Process]:
 class Watch:
     """What the launcher's hub session sees of the cell, for the summary."""
 
-    modes: dict[str, Counter] = field(default_factory=dict)
+    modes: dict[str, dict[str, float]] = field(default_factory=dict)  # robot -> mode -> seconds
+    _mode_since: dict[str, tuple[str, float]] = field(default_factory=dict)  # robot -> (mode, t)
     min_distance_m: float = math.inf
     contacts_driven: int = 0
     contacts_freedrive: int = 0
@@ -275,6 +276,9 @@ class Watch:
     heartbeat_ns: dict[str, int] = field(default_factory=dict)  # service/instance -> arrival
     tracker_status: dict[str, str] = field(default_factory=dict)  # hand -> its tracker's status
     _touching: set = field(default_factory=set)  # (hand, robot) pairs in contact now
+    # Modes count from the cell being ready until its shutdown begins: the stop every robot
+    # starts in ("no robot state yet") and those its trackers' exit causes are not stops.
+    counting: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_mode(self, sample) -> None:
@@ -282,11 +286,33 @@ class Watch:
             m = msg.decode(sample.payload.to_bytes(), msg.RobotMode)
         except msg.DecodeError:
             return
+        self.mode(m, time.monotonic())
+
+    def mode(self, m: msg.RobotMode, now: float) -> None:
         with self.lock:
-            self.modes.setdefault(m.robot, Counter())[m.mode] += 1
-            if m.mode == "protective_stop" and self.last_mode.get(m.robot) != "protective_stop":
-                self.stops[self._stop_cause(m)] += 1
+            if self.counting:
+                # The supervisor puts a mode on every change and at least every 10 ms: time in
+                # a mode is the time from its sample to the next.
+                times = self.modes.setdefault(m.robot, {})
+                since = self._mode_since.get(m.robot)
+                if since is not None:
+                    times[since[0]] = times.get(since[0], 0.0) + now - since[1]
+                self._mode_since[m.robot] = (m.mode, now)
+                last = self.last_mode.get(m.robot)
+                if m.mode == "protective_stop" and last not in (None, "protective_stop"):
+                    self.stops[self._stop_cause(m)] += 1
             self.last_mode[m.robot] = m.mode
+
+    def count(self, on: bool, now: float | None = None) -> None:
+        """Start (the cell is ready) or stop (its shutdown begins) counting modes."""
+        now = time.monotonic() if now is None else now
+        with self.lock:
+            if not on:  # the time in the mode each robot is in now, up to here
+                for robot, (mode, since) in self._mode_since.items():
+                    times = self.modes.setdefault(robot, {})
+                    times[mode] = times.get(mode, 0.0) + now - since
+                self._mode_since.clear()
+            self.counting = on
 
     def _stop_cause(self, m: msg.RobotMode) -> str:
         """A stop's cause; a silent hand whose tracker said it sees nothing is by design."""
@@ -348,14 +374,14 @@ def summary(
         if path.is_file():
             latency_ms += [x / 1e6 for x in json.loads(path.read_text()).get("latency_ns", [])]
     with watch.lock:
-        modes = {r: dict(c) for r, c in watch.modes.items()}
+        modes = {r: {m: round(t, 3) for m, t in c.items()} for r, c in watch.modes.items()}
         out = {
             "collisions": watch.contacts_driven,
             "freedrive_contacts": watch.contacts_freedrive,
             "min_hand_robot_distance_m": None
             if math.isinf(watch.min_distance_m)
             else round(watch.min_distance_m, 4),
-            "mode_samples": modes,
+            "mode_time_s": modes,
             "latency_ms": _percentiles(latency_ms),
             "protective_stops": dict(watch.stops),
             "hung": hung,
@@ -372,7 +398,7 @@ def format_summary(report: dict, cfg: UpConfig) -> str:
         f"  contacts in free-drive:            {report['freedrive_contacts']}",
         f"  minimum hand-robot distance:       {report['min_hand_robot_distance_m']} m",
     ]
-    for robot, counts in report["mode_samples"].items():
+    for robot, counts in report["mode_time_s"].items():
         total = sum(counts.values()) or 1
         share = ", ".join(f"{m} {100 * n / total:.1f}%" for m, n in sorted(counts.items()))
         lines.append(f"  {robot} time per mode:  {share}")
@@ -513,6 +539,7 @@ def main(
             for line in viewer_lines(cfg):
                 print(line, flush=True)
         if ok:
+            watch.count(True)
             if on_ready is not None:
                 on_ready()
             t_end = None if cfg.duration_s is None else time.monotonic() + cfg.duration_s
@@ -530,6 +557,7 @@ def main(
                     beats = dict(watch.heartbeat_ns)
                 health.check(beats, time.monotonic_ns(), [p.stream for p in procs])
                 stop.wait(cfg.health_period_s)
+        watch.count(False)
         codes = cell.stop()
         for sub in subs:
             sub.undeclare()

@@ -55,7 +55,7 @@ def test_the_deployed_cell_file_gives_every_service_its_config(tmp_path):
         if proc.kind == "tracker":
             assert (c.hand, c.source, c.seed, c.rate_hz) == ("hand0", "synthetic", 0, 250.0)
         if proc.kind == "controller":
-            assert (c.task, c.rate_hz) == ("triangle", 500.0)
+            assert (c.task, c.rate_hz) == ("triangle", 100.0)
         if proc.kind == "telemetry":
             assert (c.rerun, c.save_path) == ("save", str(tmp_path / "x.rrd"))
 
@@ -126,3 +126,24 @@ def test_bad_launcher_config_is_refused_with_the_field_named(kwargs, message):
     with pytest.raises(ValueError) as err:
         UpConfig(**kwargs)
     assert str(err.value) == message
+
+
+def test_the_summary_counts_stops_and_mode_time_only_while_the_cell_runs():
+    from cobotgear.launcher import Watch
+    from common.messages import RobotMode
+
+    def mode(name, cause=""):
+        return RobotMode("robot0", name, reason="x", cause=cause)
+
+    w = Watch()
+    w.mode(mode("protective_stop", "no_state"), 0.0)  # starting: before ready
+    w.count(True, 1.0)
+    w.mode(mode("protective_stop", "no_state"), 1.0)  # still starting: not a stop
+    w.mode(mode("position"), 2.0)
+    w.mode(mode("protective_stop", "stale_state"), 5.0)  # a stop while running
+    w.mode(mode("protective_stop", "stale_state"), 5.5)  # the same stop
+    w.mode(mode("position"), 6.0)
+    w.count(False, 10.0)
+    w.mode(mode("protective_stop", "silent_hand"), 10.5)  # the trackers exiting first
+    assert dict(w.stops) == {"stale_state": 1}
+    assert w.modes["robot0"] == {"protective_stop": 2.0, "position": 7.0}

@@ -1,8 +1,15 @@
 """The controller: the APF law for every robot of the cell, publishing joint velocity commands.
 
-Computes a command on every new RobotState and on every new hand sample (so a hand reaches
-the robot without waiting for a tick), and at least at `rate_hz`. It commands zero unless its
+Computes a command on every new RobotState, on every new sample of a hand near the robot (dRO
+below `react_radius_m` at its last step: such a hand reaches the robot without waiting for its
+next state), and at least at `rate_hz` while no new input comes. It commands zero unless its
 inputs are fresh: the robot state, the supervisor's mode and every hand once seen.
+
+Why not on every hand sample: a hand farther than the law's reach (dAT + approach_range_m,
+0.3 m) has no part in the command, and one beyond `react_radius_m` (0.5 m) cannot come within
+that reach before the robot's next state (2 ms; a person's hand moves at most 2 m/s). With
+eight hands at 250 Hz and four robots, acting on every sample was four times the commands of
+the states alone, each one a control step here and two more hops (robot_io, the simulator).
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -19,7 +27,7 @@ from common import keys
 from common import messages as msg
 from common.cell import CellConfig
 from common.config import ControlConfig, StreamRates, check_range
-from common.control.core import Command, Controller, Decision, Goal, bands_from_wire
+from common.control.core import Command, Controller, Decision, Goal, bands_from_wire, pairs_of
 from common.control.inputs import (
     HandFilter,
     InputFault,
@@ -53,14 +61,15 @@ class ControllerConfig:
     cell: CellConfig = field(default_factory=CellConfig)
     control: ControlConfig = field(default_factory=ControlConfig)
     task: str = "triangle"  # triangle | pickplace | idle | path to a task TOML
-    rate_hz: float = 500.0  # least command rate per robot
+    rate_hz: float = 100.0  # least command rate per robot while no new input arrives: keeps
+    # robot_io (watchdog 20 ms) fed with braking commands when the states stop
     state_stale_s: float = 0.020  # older robot state: command zero
     mode_stale_s: float = 0.050  # older supervisor mode: command zero
     hand_stale_s: float = 0.050  # a seen hand silent this long: command zero
     telemetry_hz: float = 50.0  # ControlTelemetry rate per robot
     goal_hz: float = 10.0  # Goal republish rate (also sent on every change)
-    react_radius_m: float = 1.5  # a new sample of a hand this close to the TCP is acted on
-    # at once; farther hands wait for the next robot state
+    react_radius_m: float = 0.5  # a new sample of a hand this close to the arm (its dRO at the
+    # robot's last step) is acted on at once; farther hands wait for the robot's next state
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     id: str = "0"  # instance id, in the liveliness key
     rates: StreamRates = field(default_factory=StreamRates)  # flood limits, from [rates]
@@ -106,7 +115,9 @@ class _RobotLoop:
         self.task_name = cfg.task if task is not None else "idle"
         self.sequencer = TaskSequencer(task) if task is not None else None
         self.hold: Goal | None = None
-        self.seen = (-1, 0)  # (state seq, newest hand t_ns) last computed on
+        self.state_seq = -1  # of the state last computed on
+        self.hand_t_ns: dict[str, int] = {}  # hand -> stamp of its sample last computed on
+        self.d_ro_m: dict[str, float] = {}  # hand -> its dRO at the last step (the method's)
         self.last_cmd_ns = 0
         self.last_step_ns: int | None = None  # when the shaper last stepped
         self.last_telemetry_ns = 0
@@ -114,6 +125,16 @@ class _RobotLoop:
         self.last_goal: tuple | None = None
         self.last_mode: str | None = None
         self.seq = 0
+
+
+class Step(NamedTuple):
+    """What one control step gives: the command's fields, the goal, the core's command."""
+
+    dq: msg.Vec6
+    mode: str
+    hand_t_ns: int  # the newest stamp of a hand near the robot (0: none), for latency figures
+    goal: Goal | None
+    command: Command | None
 
 
 def step_robot(
@@ -125,12 +146,12 @@ def step_robot(
     now_ns: int,
     plausible: HandFilter | None = None,
     conflict: InputFault | None = None,
-) -> tuple[msg.JointVelocityCommand, Goal | None, Command | None]:
-    """One control step for one robot from the latest samples: (command, goal, core command).
+) -> Step:
+    """One control step for one robot from the latest samples.
 
     The command is shaped by the time since the previous step; without fresh, trusted inputs it
     brakes to zero at the stop limit. `conflict`: a stream this robot depends on has two
-    publishers (a fault, see inputs.py).
+    publishers (a fault, see inputs.py). Each fresh hand's dRO is kept in `r.d_ro_m`.
     """
     dt_s = cfg.control.dt_s if r.last_step_ns is None else (now_ns - r.last_step_ns) / 1e9
     r.last_step_ns = now_ns
@@ -140,7 +161,10 @@ def step_robot(
         if state is None
         else r.state_check.update(r.name, state.msg.q, state.msg.dq, state.arrival_ns)
     )
-    newest_hand = fresh.newest_t_ns
+    near_t_ns = max(
+        (hands[h].msg.t_ns for h, d in r.d_ro_m.items() if d < cfg.react_radius_m and h in hands),
+        default=0,
+    )
     fault = first_fault(
         state_fault(
             r.name,
@@ -155,11 +179,7 @@ def step_robot(
     )
     if fault is not None or state is None or mode is None:
         dq = tuple(r.controller.stop(dt_s).tolist())
-        return (
-            msg.JointVelocityCommand(r.name, dq, Mode.PROTECTIVE_STOP.value, hand_t_ns=newest_hand),
-            None,
-            None,
-        )
+        return Step(dq, Mode.PROTECTIVE_STOP.value, near_t_ns, None, None)
     obstacles = fresh.obstacles
     kin = r.model.kinematics(np.asarray(state.msg.q), np.asarray(state.msg.dq))
     if r.sequencer is not None:
@@ -176,14 +196,18 @@ def step_robot(
         m.reason,
         bands_from_wire(wire_mode, m.hand),
     )
-    cmd = r.controller.command(kin, decision, goal, obstacles, dt_s=dt_s)
-    return (
-        msg.JointVelocityCommand(
-            r.name, tuple(cmd.dq_rad_s.tolist()), cmd.mode.value, hand_t_ns=newest_hand
+    pairs = pairs_of(r.model, kin, obstacles, cfg.control)
+    r.d_ro_m = {ob.id: prs[0].d_m for ob, prs in zip(obstacles, pairs)}
+    near_t_ns = max(
+        (
+            hands[ob.id].msg.t_ns
+            for ob, prs in zip(obstacles, pairs)
+            if prs[0].d_m < cfg.react_radius_m
         ),
-        goal,
-        cmd,
+        default=0,
     )
+    cmd = r.controller.command(kin, decision, goal, obstacles, pairs, dt_s=dt_s)
+    return Step(tuple(cmd.dq_rad_s.tolist()), cmd.mode.value, near_t_ns, goal, cmd)
 
 
 def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
@@ -192,11 +216,18 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
     cell = cfg.cell.cell
     wake = threading.Event()
     rates, robot_ids = cfg.rates, cfg.cell.robot_names
+    # hand -> its least dRO over the robots at their last steps, replaced whole by the loop
+    nearest: list[dict[str, float]] = [{}]
+
+    def on_hand(stamped: msg.Stamped) -> None:  # subscriber thread: a lookup, never blocks
+        if nearest[0].get(stamped.msg.hand, 0.0) < cfg.react_radius_m:
+            wake.set()  # a hand near some robot (or not seen yet) is acted on at once
+
     hands = Latest(
         msg.HandPose,
         "controller.hands",
         log,
-        event=wake,
+        on_sample=on_hand,
         ids=cfg.cell.hands,
         max_rate_hz=rates.limit("hand"),
     )
@@ -232,6 +263,7 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
                 log,
                 robots,
                 wake,
+                nearest,
                 hands,
                 states,
                 modes,
@@ -280,14 +312,31 @@ def input_status(cfg: ControllerConfig, robots, states: Latest, modes: Latest, n
 
 
 def _loop(
-    cfg, stop, log, robots, wake, hands, states, modes, cmd_pub, tel_pub, goal_pub, heartbeat
+    cfg,
+    stop,
+    log,
+    robots,
+    wake,
+    nearest,
+    hands,
+    states,
+    modes,
+    cmd_pub,
+    tel_pub,
+    goal_pub,
+    heartbeat,
 ) -> None:
     plausible = HandFilter(cfg.control.hand_speed_max_m_s, cfg.control.hand_jump_tol_m)
-    period_ns = int(1e9 / cfg.rate_hz)
+    idle_ns = int(1e9 / cfg.rate_hz)
+    beat_ns = int(1e9 / cfg.rates.heartbeat_hz)
     tel_ns = int(1e9 / cfg.telemetry_hz) if cfg.telemetry_hz > 0 else None
     goal_ns = int(1e9 / cfg.goal_hz)
+    react = cfg.react_radius_m
     while not stop.is_set():
-        wake.wait(period_ns / 4e9)
+        # Woken by a state, a near hand's sample (see main) or when a robot's least rate is due.
+        now = time.monotonic_ns()
+        due = min(r.last_cmd_ns + idle_ns for r in robots.values())
+        wake.wait(min(max(due - now, 0), beat_ns) / 1e9)
         wake.clear()
         now = time.monotonic_ns()
         heartbeat.beat(now, input_status(cfg, robots, states, modes, now))
@@ -295,49 +344,43 @@ def _loop(
         hand_conflict = conflict_fault("hand", hands.conflicts(now))
         for name, r in robots.items():
             state = states.get(name)
-            near = 0
-            if state is not None:
-                p_tcp = state.msg.tcp_p
-                near = max(
-                    (
-                        s.msg.t_ns
-                        for s in hand_snapshot.values()
-                        if math.dist(s.msg.p, p_tcp) < cfg.react_radius_m
-                    ),
-                    default=0,
+            state_seq = state.msg.seq if state is not None else -1
+            if (
+                state_seq == r.state_seq
+                and now - r.last_cmd_ns < idle_ns
+                and not any(
+                    s.msg.t_ns != r.hand_t_ns.get(h) and r.d_ro_m.get(h, 0.0) < react
+                    for h, s in hand_snapshot.items()
                 )
-            seen = (state.msg.seq if state is not None else -1, near)
-            if seen == r.seen and now - r.last_cmd_ns < period_ns:
+            ):
                 continue
-            r.seen, r.last_cmd_ns = seen, now
+            r.state_seq, r.last_cmd_ns = state_seq, now
+            r.hand_t_ns = {h: s.msg.t_ns for h, s in hand_snapshot.items()}
             try:
                 conflict = first_fault(
                     conflict_fault("robot state", [name] if states.conflict(name, now) else []),
                     conflict_fault("robot mode", [name] if modes.conflict(name, now) else []),
                     hand_conflict,
                 )
-                out, goal, core_cmd = step_robot(
+                step = step_robot(
                     r, cfg, state, modes.get(name), hand_snapshot, now, plausible, conflict
                 )
             except ValueError as exc:  # refused input: brake to zero, say why, keep running
                 log.warning("%s: refused input (%s), braking to zero", name, exc)
                 dq = tuple(r.controller.stop().tolist())
-                out, goal, core_cmd = (
-                    msg.JointVelocityCommand(name, dq, Mode.PROTECTIVE_STOP.value),
-                    None,
-                    None,
-                )
+                step = Step(dq, Mode.PROTECTIVE_STOP.value, 0, None, None)
             r.seq += 1
             cmd_pub[name].put(
                 msg.encode(
                     msg.JointVelocityCommand(
-                        name, out.dq, out.mode, out.hand_t_ns, seq=r.seq, t_ns=time.time_ns()
+                        name, step.dq, step.mode, step.hand_t_ns, seq=r.seq, t_ns=time.time_ns()
                     )
                 )
             )
-            if r.last_mode is None or family(out.mode) != family(r.last_mode):
-                log.info("%s: commanding in %s", name, out.mode)
-            r.last_mode = out.mode
+            if r.last_mode is None or family(step.mode) != family(r.last_mode):
+                log.info("%s: commanding in %s", name, step.mode)
+            r.last_mode = step.mode
+            goal, core_cmd = step.goal, step.command
             if goal is not None and (
                 (goal.p_cell_m, goal.v_cell_m_s) != r.last_goal or now - r.last_goal_ns >= goal_ns
             ):
@@ -372,3 +415,8 @@ def _loop(
                         )
                     )
                 )
+        near: dict[str, float] = {}
+        for r in robots.values():
+            for h, d in r.d_ro_m.items():
+                near[h] = min(d, near.get(h, d))
+        nearest[0] = near  # whether each hand's next sample wakes this loop

@@ -1,11 +1,15 @@
 """The supervisor: the Fig. 2 behaviour tree for every robot of the cell, over every hand.
 
-Publishes a RobotMode on every RobotState. A hand that was seen and has been silent longer than
-`hand_stale_s`, a robot whose state is older than `state_stale_s`, a stream with two publishers,
-an inconsistent state or a hung control-path service gives `protective_stop`; the stop clears
-when the data is fresh again — for a silent hand, once it has been heard live (not a healed
-link's backlog) for `resume_hold_s` (common.control.inputs.ResumeGate). Staleness is judged by
-local arrival time.
+Ticks on every RobotState, and publishes the robot's RobotMode whenever its mode, hand or cause
+changes, and at least every `mode_period_s` (its d_ro and reason as of that tick). The
+controller and robot_io need the latest mode, fresh within their 50 ms limits; one per state
+was 500 a second per robot for each of three receivers, most of them the same mode again.
+
+A hand that was seen and has been silent longer than `hand_stale_s`, a robot whose state is
+older than `state_stale_s`, a stream with two publishers, an inconsistent state or a hung
+control-path service gives `protective_stop`; the stop clears when the data is fresh again —
+for a silent hand, once it has been heard live (not a healed link's backlog) for
+`resume_hold_s` (common.control.inputs.ResumeGate). Staleness is judged by local arrival time.
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ class SupervisorConfig:
     id: str = "0"  # instance id, in the liveliness key
     rates: StreamRates = field(default_factory=StreamRates)  # flood limits, from [rates]
     hung_after_s: float = 0.25  # a control-path service once heard, silent this long: stop
+    mode_period_s: float = 0.010  # a robot's RobotMode is put at least this often (and on change)
     resume_hold_s: float = 0.100  # a hand back from silence is heard this long before resuming
     catch_up_tol_s: float = 0.020  # ...and its stamps run at most this far ahead of arrivals
 
@@ -67,6 +72,8 @@ class SupervisorConfig:
         check_range(self, "state_stale_s", 0.0, 10.0, "s", lo_open=True)
         check_range(self, "idle_period_s", 0.0, 1.0, "s", lo_open=True)
         check_range(self, "hung_after_s", 0.0, 10.0, "s", lo_open=True)
+        # at most half the 50 ms its readers allow a mode's age; 0: one on every tick
+        check_range(self, "mode_period_s", 0.0, 0.025, "s")
         check_range(self, "resume_hold_s", 0.0, 10.0, "s")
         check_range(self, "catch_up_tol_s", 0.0, 1.0, "s")
         keys.check_id("instance", self.id)
@@ -86,6 +93,8 @@ class _RobotSupervisor:
         self.resume = ResumeGate(round(cfg.resume_hold_s * 1e9), round(cfg.catch_up_tol_s * 1e9))
         self.last_state_seq = -1
         self.last_mode: Mode | None = None
+        self.sent: tuple[str, str | None, str] | None = None  # (mode, hand, cause) last put
+        self.sent_ns = 0
 
 
 def decide(
@@ -171,6 +180,7 @@ def main(cfg: SupervisorConfig, stop: threading.Event | None = None) -> None:
     plausible = HandFilter(cfg.control.hand_speed_max_m_s, cfg.control.hand_jump_tol_m)
     beats = Latest(msg.Heartbeat, "supervisor.health", log, max_rate_hz=rates.limit("heartbeat"))
     hung_ns = int(cfg.hung_after_s * 1e9)
+    mode_period_ns = int(cfg.mode_period_s * 1e9)
     robots = {r.name: _RobotSupervisor(cfg, r.name) for r in cfg.cell.robots}
     with open_session(cfg.zenoh) as session:
         subs = [
@@ -221,6 +231,10 @@ def main(cfg: SupervisorConfig, stop: threading.Event | None = None) -> None:
                 if rs.last_mode is None or family(d.mode) != family(rs.last_mode):
                     log.info("%s: %s (%s)", name, d.mode.value, d.reason)
                 rs.last_mode = d.mode
+                what = (d.mode.value, d.hand, cause)
+                if what == rs.sent and now - rs.sent_ns < mode_period_ns:
+                    continue
+                rs.sent, rs.sent_ns = what, now
                 seq += 1
                 pubs[name].put(
                     msg.encode(
