@@ -160,7 +160,7 @@ def shaper_step(n_steps: int = 20000, seed: int = 2) -> dict:
     }
 
 
-def run(what: str, plot: str | None = None) -> dict:
+def run(what: str, plot: str | None = None, cases: tuple | None = None) -> dict:
     if what == "core":
         control_step(1, 5000)  # warm-up: caches, allocator and CPU clock settle first
         return {
@@ -179,7 +179,10 @@ def run(what: str, plot: str | None = None) -> dict:
     if what == "pipeline":
         from cobotgear import bench_pipeline
 
-        return {"machine": machine(), **bench_pipeline.run(plot)}
+        return {
+            "machine": machine(),
+            **bench_pipeline.run(plot, cases or bench_pipeline.CASES),
+        }
     if what == "telemetry":
         from cobotgear import telemetry_bench
 

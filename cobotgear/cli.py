@@ -61,7 +61,23 @@ def _bench(args: argparse.Namespace) -> int:
     if args.plot is not None and args.what != "pipeline":
         print("cobotgear bench: error: --plot is for the pipeline benchmark", file=sys.stderr)
         return 2
-    figures = bench.run(args.what, args.plot)
+    cases = None
+    if args.case:
+        if args.what != "pipeline":
+            print("cobotgear bench: error: --case is for the pipeline benchmark", file=sys.stderr)
+            return 2
+        try:
+            cases = tuple(tuple(int(n) for n in c.lower().split("x", 1)) for c in args.case)
+            if any(len(c) != 2 or min(c) < 1 or max(c) > 16 for c in cases):
+                raise ValueError
+        except ValueError:
+            print(
+                f"cobotgear bench: error: --case {' '.join(args.case)}: each must be "
+                "HANDSxROBOTS, 1 to 16 each (e.g. 8x4)",
+                file=sys.stderr,
+            )
+            return 2
+    figures = bench.run(args.what, args.plot, cases)
     print(json.dumps(figures, indent=2) if args.json else bench.format_table(figures))
     return 0
 
@@ -166,6 +182,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PNG",
         default=None,
         help="pipeline: the latency distribution of each case against its floor, as a PNG",
+    )
+    b.add_argument(
+        "--case",
+        nargs="+",
+        metavar="HxR",
+        default=None,
+        help="pipeline: only these cases, hands x robots (default: 1x1 4x2 8x4)",
     )
     b.set_defaults(func=_bench)
 

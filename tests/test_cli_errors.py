@@ -103,3 +103,21 @@ def test_a_bad_service_flag_is_one_line_and_status_2(argv, message, capsys):
     assert main(argv) == 2
     _, err = capsys.readouterr()
     assert err == f"cobotgear {argv[0]}: error: {message}\n"
+
+
+BENCH_FLAGS = [
+    (["pipeline", "--case", "8by4"], "--case 8by4: each must be HANDSxROBOTS, 1 to 16 each"),
+    (["pipeline", "--case", "0x1"], "--case 0x1: each must be HANDSxROBOTS, 1 to 16 each"),
+    (["core", "--case", "1x1"], "--case is for the pipeline benchmark"),
+    (["core", "--plot", "x.png"], "--plot is for the pipeline benchmark"),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"), BENCH_FLAGS, ids=[" ".join(a) for a, _ in BENCH_FLAGS]
+)
+def test_a_bad_bench_flag_is_one_line_and_status_2(argv, message, capsys):
+    assert main(["bench", *argv]) == 2
+    out, err = capsys.readouterr()
+    assert err.startswith(f"cobotgear bench: error: {message}") and len(err.splitlines()) == 1
+    assert not out
