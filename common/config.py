@@ -261,7 +261,7 @@ class StreamRates:
     hand_hz: float = 250.0  # a tracker's HandPose rate per hand
     state_hz: float = 500.0  # robot_io's RobotState rate per robot (the UR e-Series' RTDE rate)
     command_hz: float = 1000.0  # the controller's commands per robot: per state and per hand sample
-    mode_hz: float = 500.0  # the supervisor's RobotMode per robot: one per state
+    mode_hz: float = 500.0  # the supervisor's RobotMode per robot: at most one per state
     heartbeat_hz: float = 50.0  # every service's Heartbeat, from its loop
     flood_factor: float = 4.0
 
