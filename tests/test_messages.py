@@ -792,3 +792,25 @@ def test_an_id_the_cell_does_not_have_is_counted_and_ignored() -> None:
     assert rx.accept(encode(pose(0, hand="hand7")), 0) is None
     assert rx.rejected == {"unknown_id": 1} and rx.latest is None
     assert rx.accept(encode(pose(0)), 1 * MS) is not None
+
+
+def test_every_example_in_the_wire_protocol_document_decodes_and_every_message_has_one() -> None:
+    import json
+    import re
+    from pathlib import Path
+
+    import common.messages as m
+
+    text = (Path(__file__).parent.parent / "docs" / "wire-protocol.md").read_text()
+    types = {
+        c.SCHEMA: c
+        for c in vars(m).values()
+        if isinstance(c, type) and issubclass(c, m.WireMessage) and c is not m.WireMessage
+    }
+    seen = set()
+    for block in re.findall(r"```\n(.*?)```", text, re.S):
+        for example in re.findall(r'(\{"schema".*?\})\s*(?=\{"schema"|$)', block.strip(), re.S):
+            fields = json.loads(example)
+            decode(msgpack.packb(fields), types[fields["schema"]])  # raises on a stale example
+            seen.add(fields["schema"])
+    assert seen == set(types)
