@@ -5,6 +5,7 @@ import pytest
 
 from common.control.inputs import (
     HUNG_SERVICE,
+    IMPLAUSIBLE_HAND,
     INCONSISTENT_STATE,
     NO_STATE,
     SILENT_HAND,
@@ -121,6 +122,67 @@ def test_a_glitch_never_takes_a_hand_away_faster_than_a_person_moves(rng):
         last = got
     assert norm(sub(last, near)) < 0.01  # the hand jumping 2 m every 4 ms stays where it is
     assert f.glitches["hand0"] >= 99
+
+
+def test_fed_every_sample_a_loop_that_sees_only_the_far_ones_still_keeps_the_hand_near():
+    # The services feed the filter from the subscriber (every sample); the loop reads only the
+    # newest sample when it ticks. A tracker alternating between the true position and 2 m
+    # away, read by a loop that happens to tick just after each far sample: the hand must stay.
+    f = HandFilter(2.0, 0.05)
+    near = (0.0, 0.8, 0.5)
+    far = (2.0, 0.8, 0.5)
+    t = 0
+    for k in range(400):
+        t += 4 * MS
+        p = far if k % 2 else near
+        f.update("hand0", p, True, t)  # the subscriber
+        if p == far:
+            got, tracked = f.update("hand0", p, True, t)  # the loop, on the sample it read
+            assert norm(sub(got, near)) < 0.01 and not tracked
+    # an older sample than the filter has seen gives the newest position, not a reset
+    assert f.update("hand0", far, True, 0) == f.update("hand0", near, True, t)
+
+
+def test_unfed_a_loop_that_sees_only_the_far_samples_walks_the_hand_away():
+    # Why the services feed every sample: the same loop without the subscriber's feed.
+    f = HandFilter(2.0, 0.05)
+    f.update("hand0", (0.0, 0.8, 0.5), True, 0)
+    got = (0.0, 0.8, 0.5)
+    for k in range(1, 200):
+        got, _ = f.update("hand0", (2.0, 0.8, 0.5), True, 8 * k * MS)
+    assert got[0] > 1.0
+
+
+def test_a_run_of_glitches_is_a_fault_naming_the_hand_and_one_glitch_is_not():
+    f = HandFilter(2.0, 0.05)
+    near, far = (0.0, 0.8, 0.5), (2.0, 0.8, 0.5)
+    f.update("hand0", near, True, 0)
+    f.update("hand0", far, True, 4 * MS)  # one far sample: counted, no fault
+    f.update("hand0", near, True, 8 * MS)
+    assert f.glitches["hand0"] == 1 and f.fault(8 * MS) is None
+    t = 8 * MS
+    for k in range(6):  # the tracker alternating with a far position
+        t += 4 * MS
+        f.update("hand0", far if k % 2 == 0 else near, True, t)
+    fault = f.fault(t)
+    assert fault is not None and fault.cause == IMPLAUSIBLE_HAND and fault.hand == "hand0"
+    for _ in range(30):  # plausible again: the fault clears 100 ms after the last glitch
+        t += 4 * MS
+        f.update("hand0", near, True, t)
+    assert f.fault(t) is None
+
+
+def test_a_hand_that_reappears_elsewhere_is_a_fault_until_the_filter_has_reached_it():
+    # The filter walks toward it at 2 m/s, a glitch a sample: meanwhile where the hand is, is
+    # not known, and the supervisor stops the robot rather than trust the old position.
+    f = HandFilter(2.0, 0.05)
+    f.update("hand0", (1.0, 0.0, 0.5), True, 0)
+    t, faults = 0, []
+    for _ in range(200):
+        t += 4 * MS
+        got, _ = f.update("hand0", (0.0, 0.0, 0.5), True, t)
+        faults.append(f.fault(t) is not None)
+    assert any(faults[2:50]) and not faults[-1] and got == (0.0, 0.0, 0.5)
 
 
 def test_a_hand_that_really_went_far_is_followed_there_at_the_limit():

@@ -16,6 +16,7 @@ tracked ones.
 from __future__ import annotations
 
 import math
+import threading
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ REFUSED_INPUT = "refused_input"
 TWO_PUBLISHERS = "two_publishers"
 HUNG_SERVICE = "hung_service"
 INCONSISTENT_STATE = "inconsistent_state"
+IMPLAUSIBLE_HAND = "implausible_hand"
 
 
 class _Pose(Protocol):
@@ -62,7 +64,7 @@ class InputFault:
 
     cause: str  # one of NO_STATE, STALE_STATE, SILENT_HAND, STALE_MODE, REFUSED_INPUT
     reason: str  # for people and logs, e.g. "hand0 silent for 53 ms"
-    hand: str | None = None  # the silent hand, for SILENT_HAND
+    hand: str | None = None  # the hand, for SILENT_HAND and IMPLAUSIBLE_HAND
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,21 +86,49 @@ class HandFilter:
     toward it at the speed limit only, marked untracked. So a glitch can never make a hand
     vanish from near the arm — it can neither end avoidance nor release free-drive — and a
     hand that really went far is followed there at the speed a person can move.
+
+    The filter must see every sample: a loop that reads only the newest one when it ticks can
+    see only the far samples of a tracker alternating between the true position and a far one,
+    and would then walk the hand away at 2 m/s. The services feed it from the subscriber (every
+    accepted sample, `update` is thread-safe); the loop's own call for a sample it has already
+    been fed, or an older one, returns the filter's newest position.
+
+    While glitches come in a run — `storm_n` within `storm_window_s` — the filtered position
+    is no evidence of where the hand is: a tracker alternating between two places, or a hand
+    that reappeared elsewhere (the filter walks toward it at 2 m/s, a glitch per sample) while
+    its last position may be far from the arm and the real hand near it. `fault` then names
+    the hand (IMPLAUSIBLE_HAND); the supervisor stops the robot on it, except in free-drive,
+    whose compliance is the safe state with a hand at the arm (and which a glitch cannot
+    release). One far sample, or a few, stays a counted glitch and no more.
     """
 
-    def __init__(self, speed_max_m_s: float, tol_m: float) -> None:
+    def __init__(
+        self,
+        speed_max_m_s: float,
+        tol_m: float,
+        storm_n: int = 3,
+        storm_window_s: float = 0.1,
+    ) -> None:
         self.speed_max_m_s = speed_max_m_s
         self.tol_m = tol_m
+        self.storm_n = storm_n
+        self.storm_window_ns = round(storm_window_s * 1e9)
         self.glitches: dict[str, int] = {}
+        self._recent: dict[str, deque[int]] = {}  # hand -> arrivals of its last storm_n glitches
         self._last: dict[str, tuple[int, Vec3, bool]] = {}  # hand -> (arrival, position, tracked)
+        self._lock = threading.Lock()
 
     def update(self, hand: str, p: Vec3, tracked: bool, arrival_ns: int) -> tuple[Vec3, bool]:
         """The plausible position of `hand` after a sample at `p`, and whether it is tracked."""
+        with self._lock:
+            return self._update(hand, p, tracked, arrival_ns)
+
+    def _update(self, hand: str, p: Vec3, tracked: bool, arrival_ns: int) -> tuple[Vec3, bool]:
         last = self._last.get(hand)
-        if last is None or arrival_ns < last[0]:
+        if last is None:
             self._last[hand] = (arrival_ns, p, tracked)
             return p, tracked
-        if arrival_ns == last[0]:  # the same sample again
+        if arrival_ns <= last[0]:  # a sample already filtered (or older): the newest result
             return last[1], last[2]
         step = self.speed_max_m_s * (arrival_ns - last[0]) / 1e9
         jump = sub(p, last[1])
@@ -107,9 +137,24 @@ class HandFilter:
             self._last[hand] = (arrival_ns, p, tracked)
             return p, tracked
         self.glitches[hand] = self.glitches.get(hand, 0) + 1
+        self._recent.setdefault(hand, deque(maxlen=self.storm_n)).append(arrival_ns)
         moved = add(last[1], scale(step / d, jump))
         self._last[hand] = (arrival_ns, moved, False)
         return moved, False
+
+    def fault(self, now_ns: int) -> InputFault | None:
+        """IMPLAUSIBLE_HAND for the first hand whose last `storm_n` glitches all came within
+        `storm_window_s` of now."""
+        with self._lock:
+            for hand, times in sorted(self._recent.items()):
+                if len(times) == self.storm_n and now_ns - times[0] <= self.storm_window_ns:
+                    return InputFault(
+                        IMPLAUSIBLE_HAND,
+                        f"{hand} tracking implausible: {self.storm_n} jumps faster than "
+                        f"{self.speed_max_m_s:g} m/s within {self.storm_window_ns / 1e6:.0f} ms",
+                        hand,
+                    )
+        return None
 
 
 def fresh_hands(

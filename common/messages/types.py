@@ -128,7 +128,7 @@ class RobotMode(WireMessage):
     reason: why this mode, for people and logs (<= 256 chars).
     cause:  for protective_stop, the class of fault (common/control/inputs.py: no_state,
             stale_state, silent_hand, stale_mode, two_publishers, inconsistent_state,
-            hung_service, refused_input); "" otherwise. Required, like every field.
+            hung_service, refused_input, implausible_hand); "" otherwise. Required, like every field.
     seq, t_ns: as in every message.
     """
 

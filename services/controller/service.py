@@ -219,8 +219,12 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
     # hand -> its least dRO over the robots at their last steps, replaced whole by the loop
     nearest: list[dict[str, float]] = [{}]
 
-    def on_hand(stamped: msg.Stamped) -> None:  # subscriber thread: a lookup, never blocks
-        if nearest[0].get(stamped.msg.hand, 0.0) < cfg.react_radius_m:
+    plausible = HandFilter(cfg.control.hand_speed_max_m_s, cfg.control.hand_jump_tol_m)
+
+    def on_hand(stamped: msg.Stamped) -> None:  # subscriber thread: never blocks
+        m = stamped.msg  # every sample through the filter (see HandFilter), then a lookup
+        plausible.update(m.hand, m.p, m.tracked, stamped.arrival_ns)
+        if nearest[0].get(m.hand, 0.0) < cfg.react_radius_m:
             wake.set()  # a hand near some robot (or not seen yet) is acted on at once
 
     hands = Latest(
@@ -264,6 +268,7 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
                 robots,
                 wake,
                 nearest,
+                plausible,
                 hands,
                 states,
                 modes,
@@ -318,6 +323,7 @@ def _loop(
     robots,
     wake,
     nearest,
+    plausible,
     hands,
     states,
     modes,
@@ -326,7 +332,6 @@ def _loop(
     goal_pub,
     heartbeat,
 ) -> None:
-    plausible = HandFilter(cfg.control.hand_speed_max_m_s, cfg.control.hand_jump_tol_m)
     idle_ns = int(1e9 / cfg.rate_hz)
     beat_ns = int(1e9 / cfg.rates.heartbeat_hz)
     tel_ns = int(1e9 / cfg.telemetry_hz) if cfg.telemetry_hz > 0 else None

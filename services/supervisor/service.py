@@ -121,11 +121,15 @@ def decide(
         if state is None
         else rs.state_check.update(rs.name, state.msg.q, state.msg.dq, state.arrival_ns)
     )
+    implausible = None if plausible is None else plausible.fault(now_ns)
+    if implausible is not None and rs.last_mode is Mode.FREEDRIVE:
+        implausible = None  # compliant is the safe state with a hand at the arm (HandFilter)
     fault = first_fault(
         state_fault(rs.name, arrival, now_ns, int(cfg.state_stale_s * 1e9)),
         conflict,
         inconsistent,
         fresh.fault,
+        implausible,
         held,
     )
     if state is None:
@@ -163,8 +167,18 @@ def main(cfg: SupervisorConfig, stop: threading.Event | None = None) -> None:
     cell = cfg.cell.cell
     wake = threading.Event()
     rates, robot_ids = cfg.rates, cfg.cell.robot_names
+    plausible = HandFilter(cfg.control.hand_speed_max_m_s, cfg.control.hand_jump_tol_m)
+
+    def on_hand(s: msg.Stamped) -> None:  # subscriber thread: every sample through the filter
+        plausible.update(s.msg.hand, s.msg.p, s.msg.tracked, s.arrival_ns)
+
     hands = Latest(
-        msg.HandPose, "supervisor.hands", log, ids=cfg.cell.hands, max_rate_hz=rates.limit("hand")
+        msg.HandPose,
+        "supervisor.hands",
+        log,
+        on_sample=on_hand,
+        ids=cfg.cell.hands,
+        max_rate_hz=rates.limit("hand"),
     )
     states = Latest(
         msg.RobotState,
@@ -177,7 +191,6 @@ def main(cfg: SupervisorConfig, stop: threading.Event | None = None) -> None:
     goals = Latest(
         msg.RobotGoal, "supervisor.goals", log, ids=robot_ids, max_rate_hz=rates.limit("state")
     )
-    plausible = HandFilter(cfg.control.hand_speed_max_m_s, cfg.control.hand_jump_tol_m)
     beats = Latest(msg.Heartbeat, "supervisor.health", log, max_rate_hz=rates.limit("heartbeat"))
     hung_ns = int(cfg.hung_after_s * 1e9)
     mode_period_ns = int(cfg.mode_period_s * 1e9)
