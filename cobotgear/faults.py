@@ -1247,7 +1247,6 @@ class Run:
         self.true_hand: list[tuple[int, tuple[float, float, float]]] = []
         self.figures: dict[str, Any] = {}
         self.notes: list[str] = []
-        self.log_offsets: dict[Path, int] = {}
         self.cell: LiveCell
         self.rec: Recorder
         self.tracker: FakeTracker | None = None
@@ -1269,8 +1268,6 @@ class Run:
         self.figures["fault_at"] = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(wall)) + (
             f",{int(wall % 1 * 1000):03d}"
         )
-        logs = self.dir / "logs"
-        self.log_offsets = {p: p.stat().st_size for p in logs.glob("*.log")}
 
     def removed(self, t_ns: int) -> None:
         self.t_removed_ns = t_ns
@@ -1422,14 +1419,18 @@ def _time_where(
     return total / S
 
 
-def _warnings_since(offsets: dict[Path, int], logs: Path) -> list[str]:
-    """The WARNING and ERROR lines the services logged since `offsets` (their logs' sizes)."""
+def warnings_since(logs: Path, since: str) -> list[str]:
+    """The WARNING and ERROR lines the services logged at or after `since` (their own time
+    format, "YYYY-MM-DD HH:MM:SS,mmm"). By time, not by file offset: an attack is measured
+    once it is over, and what the services said while it ran counts."""
     out = []
     for p in sorted(logs.glob("*.log")):
-        with open(p, "rb") as fh:
-            fh.seek(offsets.get(p, 0))
-            text = fh.read().decode(errors="replace")
-        out += [line for line in text.splitlines() if " WARNING " in line or " ERROR " in line]
+        text = p.read_bytes().decode(errors="replace")
+        out += [
+            line
+            for line in text.splitlines()
+            if (" WARNING " in line or " ERROR " in line) and line[: len(since)] >= since
+        ]
     return out
 
 
@@ -1616,7 +1617,7 @@ def measure(r: Run) -> dict:
             None,
         )
 
-    warnings = _warnings_since(r.log_offsets, r.dir / "logs")
+    warnings = warnings_since(r.dir / "logs", r.figures["fault_at"])
     f: dict[str, Any] = {
         "v_tcp_max_m_s": control.v_tcp_max_m_s,
         "moving_at_fault": bool(before) and max(map(abs, before[-1][1].dq)) >= cfg.moving_rad_s,

@@ -234,3 +234,19 @@ def test_a_forged_command_at_2_1_rad_s_keeps_the_tcp_within_its_limit(tmp_path) 
     assert f["sent"] > 0 and f["speed_before_m_s"] > 0.1, f
     assert f["max_tcp_speed_m_s"] <= f["v_tcp_max_m_s"] + FaultsConfig.speed_margin_m_s, f
     assert case["passed"], case["failed"]
+
+
+def test_warnings_count_from_the_fault_by_the_logs_own_time(tmp_path) -> None:
+    from cobotgear.faults import warnings_since
+
+    (tmp_path / "supervisor-0.log").write_text(
+        "2026-12-15 17:41:23,100 supervisor WARNING x: before the fault\n"
+        "2026-12-15 17:41:23,789 supervisor ERROR x: hand0 has two publishers\n"
+        "2026-12-15 17:41:23,790 supervisor INFO x: robot0: protective_stop\n"
+    )
+    (tmp_path / "sim-sim0.log").write_text("2026-12-15 17:41:24,000 sim WARNING y: later\n")
+    got = warnings_since(tmp_path, "2026-12-15 17:41:23,500")
+    assert got == [
+        "2026-12-15 17:41:24,000 sim WARNING y: later",
+        "2026-12-15 17:41:23,789 supervisor ERROR x: hand0 has two publishers",
+    ]
