@@ -129,8 +129,11 @@ def _up(args: argparse.Namespace) -> int:
 
 
 def _faults(args: argparse.Namespace) -> int:
-    from cobotgear.faults import FaultsConfig, format_table, run_faults
+    from cobotgear.faults import FaultsConfig, cases_table, format_table, run_faults
 
+    if args.list:
+        print(cases_table())
+        return 0
     try:
         only = tuple(n for n in (args.only or "").split(",") if n)
         cfg = FaultsConfig(Path(args.out), only)
@@ -196,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", default="out/faults", help="directory for faults.json and faults.md")
     f.add_argument("--only", metavar="NAME,...", default=None, help="run only these cases")
     f.add_argument("--json", action="store_true", help="print the report as JSON")
+    f.add_argument(
+        "--list", action="store_true", help="print every case and what it expects, run nothing"
+    )
     f.set_defaults(func=_faults)
 
     t = sub.add_parser("tree", help="print the behaviour tree with the default thresholds")

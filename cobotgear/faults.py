@@ -262,7 +262,7 @@ def _logged(f: dict, c: FaultsConfig) -> str | None:
 CHECKS: dict[str, tuple[Check, str]] = {
     "still": (_still, "arm still within still_within_s"),
     "zero_cmd": (_zero_cmd, "robot_io commands zero within still_within_s"),
-    "speed": (_speed, "TCP speed at most v_tcp_max_m_s + speed_margin_m_s"),
+    "speed": (_speed, "TCP speed at most [control] v_tcp_max_m_s + speed_margin_m_s"),
     "no_collision": (_no_collision, "no driven collision"),
     "conflict_stop": (_conflict_stop, "a protective stop naming the two publishers"),
     "clearance": (_clearance, "the arm keeps clearance_m from the real hand"),
@@ -1767,6 +1767,44 @@ def _case_figures(c: dict) -> str:
     if f.get("sent_rate_hz"):
         out.append(f"sent {f['sent']} at {f['sent_rate_hz']} Hz")
     return "; ".join(out) or "–"
+
+
+def _with_values(text: str, cfg: FaultsConfig) -> str:
+    """A check's description with the thresholds it names as their values."""
+    for f in sorted(dataclasses.fields(cfg), key=lambda f: -len(f.name)):
+        v = getattr(cfg, f.name)
+        if f.name not in text or not isinstance(v, float):
+            continue
+        if f.name == "rate_fraction":
+            shown = f"{v:.0%}"
+        elif f.name.endswith("_m_s"):
+            shown = f"{v:g} m/s"
+        elif f.name.endswith("_s"):
+            shown = f"{v * 1000:g} ms" if v < 1 else f"{v:g} s"
+        elif f.name.endswith("_m"):
+            shown = f"{v * 1000:g} mm" if v < 1 else f"{v:g} m"
+        else:
+            shown = f"{v:g}"
+        text = text.replace(f.name, shown)
+    return text
+
+
+def cases_table(cfg: FaultsConfig | None = None) -> str:
+    """Every case, its cell, its fault and what it must show, as docs/reliability.md lists
+    them (`cobotgear faults --list`)."""
+    cfg = cfg or FaultsConfig()
+    rows = [
+        "| case | cell | fault | expected (issue 8) |",
+        "| --- | --- | --- | --- |",
+    ]
+    for c in CASES.values():
+        cell = ", ".join(
+            [c.task, "real tracker, hand at rest" if c.tracker == "real" else "FakeTracker"]
+            + (["telemetry"] if c.telemetry else [])
+        )
+        expected = "; ".join(_with_values(CHECKS[e][1], cfg) for e in c.expect)
+        rows.append(f"| `{c.name}` | {cell} | {c.what} | {expected} |")
+    return "\n".join(rows)
 
 
 def format_table(report: dict) -> str:

@@ -250,3 +250,15 @@ def test_warnings_count_from_the_fault_by_the_logs_own_time(tmp_path) -> None:
         "2026-12-15 17:41:24,000 sim WARNING y: later",
         "2026-12-15 17:41:23,789 supervisor ERROR x: hand0 has two publishers",
     ]
+
+
+def test_the_document_lists_every_case_with_what_it_expects_now(capsys) -> None:
+    from pathlib import Path
+
+    from cobotgear.cli import main
+    from cobotgear.faults import cases_table
+
+    doc = (Path(__file__).parent.parent / "docs" / "reliability.md").read_text()
+    assert cases_table() in doc  # regenerate with: cobotgear faults --list
+    assert main(["faults", "--list"]) == 0
+    assert capsys.readouterr().out == cases_table() + "\n"
