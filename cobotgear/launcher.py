@@ -179,22 +179,27 @@ class Health:
 
     A service whose Heartbeat (from its own loop) has not arrived for `hung_after_s` since one
     did is hung: a stopped (SIGSTOP) or stuck process, which its exit code would never show.
+    A monitoring service (OPTIONAL: telemetry, whose loop may spend tens of milliseconds
+    drawing) is hung after `monitoring_hung_after_s`, and its silence never fails the run.
     """
 
-    def __init__(self, hung_after_s: float) -> None:
+    def __init__(self, hung_after_s: float, monitoring_hung_after_s: float = 0.5) -> None:
         self.hung_ns = int(hung_after_s * 1e9)
+        self.monitoring_hung_ns = int(monitoring_hung_after_s * 1e9)
         self.hung: Counter[str] = Counter()  # service -> times it hung
         self.now_hung: set[str] = set()
         self.gone: set[str] = set()  # optional processes that died
-        self.longest_ns = 0  # the longest silence of a service once heard
+        self.longest_ns = 0  # the longest silence of a control-path service once heard
 
     def check(self, beats: dict[str, int], now_ns: int, expected: list[str]) -> None:
         for name in expected:
             last = beats.get(name)
             if last is None:
                 continue
-            quiet = now_ns - last > self.hung_ns
-            self.longest_ns = max(self.longest_ns, now_ns - last)
+            monitoring = name.split("/")[0] in OPTIONAL
+            quiet = now_ns - last > (self.monitoring_hung_ns if monitoring else self.hung_ns)
+            if not monitoring:
+                self.longest_ns = max(self.longest_ns, now_ns - last)
             if quiet and name not in self.now_hung:
                 self.now_hung.add(name)
                 self.hung[name] += 1

@@ -147,3 +147,19 @@ def test_the_summary_counts_stops_and_mode_time_only_while_the_cell_runs():
     w.mode(mode("protective_stop", "silent_hand"), 10.5)  # the trackers exiting first
     assert dict(w.stops) == {"stale_state": 1}
     assert w.modes["robot0"] == {"protective_stop": 2.0, "position": 7.0}
+
+
+def test_a_quiet_control_service_is_hung_at_80_ms_and_telemetry_only_at_half_a_second():
+    from cobotgear.launcher import Health
+
+    ms = 1_000_000
+    h = Health(0.08)
+    names = ["controller/0", "telemetry/0"]
+    h.check({"controller/0": 0, "telemetry/0": 0}, 100 * ms, names)
+    assert h.now_hung == {"controller/0"}
+    h.check({"controller/0": 0, "telemetry/0": 0}, 600 * ms, names)
+    assert h.now_hung == {"controller/0", "telemetry/0"}
+    assert h.longest_ns == 600 * ms  # the controller's: it fails a run past hung_fail_s
+    h2 = Health(0.08)
+    h2.check({"telemetry/0": 0}, 5000 * ms, ["telemetry/0"])
+    assert h2.hung["telemetry/0"] == 1 and h2.longest_ns == 0  # monitoring never fails it
