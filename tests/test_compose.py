@@ -537,7 +537,10 @@ def test_down_leaves_every_robot_stopped(cell, intruder):
         _, _, last_cmd = commands.items[-1]
         assert last_cmd.dq == (0.0,) * 6 and not last_cmd.freedrive, last_cmd
         _, _, last = joints.items[-1]
-        assert _still(last), last
+        assert _still(last), [
+            (round(m.t_sim_s, 3), round(max(abs(v) for v in m.dq), 5))
+            for _, _, m in joints.items[-8:]
+        ]
     finally:
         joints.close()
         commands.close()

@@ -248,3 +248,31 @@ def test_stop_event_ends_the_service(sim_world):
     # last in the module: the fixture's thread must return once stop is set (checked by running())
     _, _, _, thread = sim_world
     assert thread.is_alive()
+
+
+def test_at_shutdown_the_arm_is_left_still_even_with_a_hand_pressed_on_it():
+    # A hand pushing a free-driven arm when the service stops: the servo takes it back, the
+    # hands are parked (nothing tracks them any more) and the last states show a standstill.
+    cell = CellConfig.local(n_robots=1, n_hands=1)
+    endpoint = free_endpoint()
+    cfg = SimServiceConfig(cell, zenoh=ZenohConfig(listen=(endpoint,)))
+    client = Client(endpoint)
+    samples = client.record(SimJoints, keys.sim_joints(CELL, "robot0"))
+    try:
+        with running(main, cfg):
+            wait_for(lambda: len(samples) > 10, 15.0)
+            p_tcp = tcp_of(cell.robot("robot0"), samples[-1].msg.q)
+            for_duration(
+                0.3,
+                0.01,
+                lambda t: (
+                    command(client, "robot0", (0.0,) * 6, freedrive=True),
+                    place(client, "hand0", p_tcp + [0.0, 0.4 * t, 0.0]),  # pushing, 0.4 m/s
+                ),
+            )
+            assert max(abs(v) for v in samples[-1].msg.dq) > 0.01  # the arm is moving
+        time.sleep(0.2)  # the last states on their way
+        last = samples[-1].msg
+        assert max(abs(v) for v in last.dq) < 1e-3, last.dq
+    finally:
+        client.close()

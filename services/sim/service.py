@@ -74,7 +74,8 @@ class SimServiceConfig:
     rates: StreamRates = field(default_factory=StreamRates)  # the heartbeat's, from [rates]
     max_lag_steps: int = 5  # further behind than this → drop the backlog
     overrun_quiet_s: float = 1.0  # back in real time after this long without overrun
-    stop_steps: int = 100  # at shutdown, steps (at most) to bring the arms to a standstill
+    stop_steps: int = 250  # at shutdown, steps (at most, in real time) to bring the arms to a
+    # standstill
 
     def __post_init__(self) -> None:
         if not isinstance(self.cell, CellConfig):
@@ -357,8 +358,16 @@ def main(cfg: SimServiceConfig, stop: threading.Event | None = None) -> None:
                     sim.set_freedrive(r.name, False)
                 sim.command_velocity(r.name, ZERO6)
             # ... and, as a controller box brakes before it powers down, the arms are stepped
-            # to a standstill (at most `stop_steps`) and their last states published.
+            # to a standstill (at most `stop_steps`) in real time and their states published:
+            # paced, not a burst that Zenoh's congestion control may drop the tail of.
+            # No tracker feeds the hands any more: they are parked, as a hand whose poses stop
+            # is (hand_timeout_s), so a sphere left against an arm does not keep pushing it.
+            for i in range(len(hands)):
+                sim.place_hand(i, None)
+            settle_ns = time.monotonic_ns()
             for _ in range(cfg.stop_steps):
+                settle_ns += period_ns
+                time.sleep(max(0.0, (settle_ns - time.monotonic_ns()) / 1e9))
                 sim.step()
                 t_ns = time.time_ns()
                 still = True
@@ -383,6 +392,7 @@ def main(cfg: SimServiceConfig, stop: threading.Event | None = None) -> None:
                         pass
                 if still:
                     break
+            time.sleep(0.02)  # the last states on their way before the publishers go
             for inbox in inboxes:
                 inbox.undeclare()
             for r in robots:
