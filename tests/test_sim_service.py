@@ -271,8 +271,7 @@ def test_at_shutdown_the_arm_is_left_still_even_with_a_hand_pressed_on_it():
                 ),
             )
             assert max(abs(v) for v in samples[-1].msg.dq) > 0.01  # the arm is moving
-        time.sleep(0.2)  # the last states on their way
-        last = samples[-1].msg
-        assert max(abs(v) for v in last.dq) < 1e-3, last.dq
+        # the service has ended (running() joined it); its last states arrive and are still
+        wait_for(lambda: max(abs(v) for v in samples[-1].msg.dq) < 1e-3, 1.0)
     finally:
         client.close()

@@ -103,6 +103,45 @@ def test_supervisor_modes_follow_the_hand_and_stop_when_it_goes_silent(hub):
     assert not t.is_alive()
 
 
+def test_a_hand_jumping_between_its_place_and_far_away_stops_the_robot_and_never_hides(hub):
+    # The hand's own tracker alternates between the real hand (15 cm from the TCP: avoid) and a
+    # point 2 m away, every sample: the supervisor must not believe the far one.
+    session, ep = hub
+    modes = Collector(session, keys.robot_mode("cell0", "robot0"), msg.RobotMode)
+    stop, t = _run(supervisor_main, SupervisorConfig(CELL, zenoh=ZenohConfig(connect=(ep,))))
+    try:
+        wait_alive(session, "cell0", "supervisor", "0")
+        state_pub = session.declare_publisher(keys.robot_state("cell0", "robot0"))
+        hand_pub = session.declare_publisher(keys.hand_pose("cell0", "hand0"))
+        seq = 0
+
+        def tick(offsets, n):
+            nonlocal seq
+            for k in range(n):
+                seq += 1
+                state, p = _state(seq)
+                state_pub.put(msg.encode(state))
+                hand = tuple(p + offsets[k % len(offsets)])
+                hand_pub.put(msg.encode(msg.HandPose("hand0", hand, None, True, "test", seq=seq)))
+                time.sleep(0.004)
+
+        near, far = np.array([0.0, 0.15, 0.0]), np.array([0.0, 2.15, 0.0])
+        tick([near], 30)
+        modes.wait_for(lambda m: m.mode == "avoid" and m.hand == "hand0")
+        n_before = len(modes.items)
+        tick([near, far], 100)  # 0.4 s of jumps
+        stop_msg = modes.wait_for(lambda m: m.cause == "implausible_hand")
+        assert stop_msg.mode == "protective_stop" and stop_msg.hand == "hand0"
+        assert "hand0 tracking implausible" in stop_msg.reason
+        tick([near], 60)  # plausible again: back to avoiding, never in position meanwhile
+        modes.wait_for(lambda m: m.mode == "avoid")
+        assert "position" not in {m.mode for m in modes.items[n_before:]}
+    finally:
+        stop.set()
+        t.join(5)
+    assert not t.is_alive()
+
+
 def test_controller_commands_zero_without_fresh_inputs_and_moves_with_them(hub):
     session, ep = hub
     cmds = Collector(session, keys.joint_velocity_cmd("cell0", "robot0"), msg.JointVelocityCommand)
