@@ -298,10 +298,9 @@ class Watch:
             if self.counting:
                 # The supervisor puts a mode on every change and at least every 10 ms: time in
                 # a mode is the time from its sample to the next.
-                times = self.modes.setdefault(m.robot, {})
                 since = self._mode_since.get(m.robot)
                 if since is not None:
-                    times[since[0]] = times.get(since[0], 0.0) + now - since[1]
+                    self._add_time(m.robot, since, now)
                 self._mode_since[m.robot] = (m.mode, now)
                 last = self.last_mode.get(m.robot)
                 if m.mode == "protective_stop" and last not in (None, "protective_stop"):
@@ -313,11 +312,14 @@ class Watch:
         now = time.monotonic() if now is None else now
         with self.lock:
             if not on:  # the time in the mode each robot is in now, up to here
-                for robot, (mode, since) in self._mode_since.items():
-                    times = self.modes.setdefault(robot, {})
-                    times[mode] = times.get(mode, 0.0) + now - since
+                for robot, since in self._mode_since.items():
+                    self._add_time(robot, since, now)
                 self._mode_since.clear()
             self.counting = on
+
+    def _add_time(self, robot: str, since: tuple[str, float], now: float) -> None:
+        times = self.modes.setdefault(robot, {})
+        times[since[0]] = times.get(since[0], 0.0) + now - since[1]
 
     def _stop_cause(self, m: msg.RobotMode) -> str:
         """A stop's cause; a silent hand whose tracker said it sees nothing is by design."""

@@ -39,6 +39,9 @@ IMPLAUSIBLE_HAND = "implausible_hand"
 
 class _Pose(Protocol):
     @property
+    def hand(self) -> str: ...
+
+    @property
     def p(self) -> Vec3: ...
 
     @property
@@ -122,6 +125,11 @@ class HandFilter:
         """The plausible position of `hand` after a sample at `p`, and whether it is tracked."""
         with self._lock:
             return self._update(hand, p, tracked, arrival_ns)
+
+    def feed(self, sample: HandSample) -> None:
+        """`update` with a received sample (the subscriber's call, for every sample)."""
+        m = sample.msg
+        self.update(m.hand, m.p, m.tracked, sample.arrival_ns)
 
     def _update(self, hand: str, p: Vec3, tracked: bool, arrival_ns: int) -> tuple[Vec3, bool]:
         last = self._last.get(hand)

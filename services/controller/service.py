@@ -161,10 +161,6 @@ def step_robot(
         if state is None
         else r.state_check.update(r.name, state.msg.q, state.msg.dq, state.arrival_ns)
     )
-    near_t_ns = max(
-        (hands[h].msg.t_ns for h, d in r.d_ro_m.items() if d < cfg.react_radius_m and h in hands),
-        default=0,
-    )
     fault = first_fault(
         state_fault(
             r.name,
@@ -179,7 +175,7 @@ def step_robot(
     )
     if fault is not None or state is None or mode is None:
         dq = tuple(r.controller.stop(dt_s).tolist())
-        return Step(dq, Mode.PROTECTIVE_STOP.value, near_t_ns, None, None)
+        return Step(dq, Mode.PROTECTIVE_STOP.value, _near_t_ns(r, hands, cfg), None, None)
     obstacles = fresh.obstacles
     kin = r.model.kinematics(np.asarray(state.msg.q), np.asarray(state.msg.dq))
     if r.sequencer is not None:
@@ -198,16 +194,17 @@ def step_robot(
     )
     pairs = pairs_of(r.model, kin, obstacles, cfg.control)
     r.d_ro_m = {ob.id: prs[0].d_m for ob, prs in zip(obstacles, pairs)}
-    near_t_ns = max(
-        (
-            hands[ob.id].msg.t_ns
-            for ob, prs in zip(obstacles, pairs)
-            if prs[0].d_m < cfg.react_radius_m
-        ),
+    cmd = r.controller.command(kin, decision, goal, obstacles, pairs, dt_s=dt_s)
+    return Step(tuple(cmd.dq_rad_s.tolist()), cmd.mode.value, _near_t_ns(r, hands, cfg), goal, cmd)
+
+
+def _near_t_ns(r: _RobotLoop, hands: dict[str, msg.Stamped], cfg: ControllerConfig) -> int:
+    """The newest stamp of a hand within `react_radius_m` of the robot at its last step (0:
+    none): what a command carries for the latency figures."""
+    return max(
+        (hands[h].msg.t_ns for h, d in r.d_ro_m.items() if d < cfg.react_radius_m and h in hands),
         default=0,
     )
-    cmd = r.controller.command(kin, decision, goal, obstacles, pairs, dt_s=dt_s)
-    return Step(tuple(cmd.dq_rad_s.tolist()), cmd.mode.value, near_t_ns, goal, cmd)
 
 
 def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
@@ -222,9 +219,8 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
     plausible = HandFilter(cfg.control.hand_speed_max_m_s, cfg.control.hand_jump_tol_m)
 
     def on_hand(stamped: msg.Stamped) -> None:  # subscriber thread: never blocks
-        m = stamped.msg  # every sample through the filter (see HandFilter), then a lookup
-        plausible.update(m.hand, m.p, m.tracked, stamped.arrival_ns)
-        if nearest[0].get(m.hand, 0.0) < cfg.react_radius_m:
+        plausible.feed(stamped)  # every sample through the filter (see HandFilter)
+        if nearest[0].get(stamped.msg.hand, 0.0) < cfg.react_radius_m:
             wake.set()  # a hand near some robot (or not seen yet) is acted on at once
 
     hands = Latest(

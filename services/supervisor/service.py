@@ -168,15 +168,11 @@ def main(cfg: SupervisorConfig, stop: threading.Event | None = None) -> None:
     wake = threading.Event()
     rates, robot_ids = cfg.rates, cfg.cell.robot_names
     plausible = HandFilter(cfg.control.hand_speed_max_m_s, cfg.control.hand_jump_tol_m)
-
-    def on_hand(s: msg.Stamped) -> None:  # subscriber thread: every sample through the filter
-        plausible.update(s.msg.hand, s.msg.p, s.msg.tracked, s.arrival_ns)
-
     hands = Latest(
         msg.HandPose,
         "supervisor.hands",
         log,
-        on_sample=on_hand,
+        on_sample=plausible.feed,  # every sample through the filter, in the subscriber
         ids=cfg.cell.hands,
         max_rate_hz=rates.limit("hand"),
     )
