@@ -142,12 +142,14 @@ def test_calibrate_records_a_live_cell_and_writes_a_file_that_loads_back(tmp_pat
         ),
     ]
     client, stop = Client(endpoint), threading.Event()
+    threads: list[threading.Thread] = []
     try:
         states = client.latest(RobotState, keys.robot_state(CELL, "robot0"))
         wait_for(lambda: states.get("robot0"), 60.0)  # sim and robot_io are up
         jogger, tracker = Jogger(client, stop), FakeToolTracker(client, stop, rng)
-        jogger.start()
-        tracker.start()
+        threads = [jogger, tracker]
+        for t in threads:
+            t.start()
         calibrate = subprocess.run(
             [
                 sys.executable,
@@ -175,6 +177,8 @@ def test_calibrate_records_a_live_cell_and_writes_a_file_that_loads_back(tmp_pat
         )
     finally:
         stop.set()
+        for t in threads:  # ended before their session closes, or a put meets a closed one
+            t.join(5)
         client.close()
         for p in procs:
             p.send_signal(2)
