@@ -162,6 +162,16 @@ def declare_alive(
 SHUTDOWN_GRACE_S = 1.5  # after SIGINT/SIGTERM a service has this long to stop, then it exits
 
 
+LAST_WORDS_S = 0.02  # how long a service waits after its last puts before its session closes
+
+
+def let_last_puts_leave() -> None:
+    """Wait `LAST_WORDS_S` after a service's last puts (its zero commands, its final states):
+    Zenoh sends a put asynchronously, and a session closed at once may drop what is still
+    queued, so a reader would see a moving command as the last one."""
+    time.sleep(LAST_WORDS_S)
+
+
 def stop_on_signals(grace_s: float = SHUTDOWN_GRACE_S) -> threading.Event:
     """An event set by SIGINT or SIGTERM (main thread only).
 

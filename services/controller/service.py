@@ -48,6 +48,7 @@ from services.runtime import (
     Publisher,
     ZenohConfig,
     declare_alive,
+    let_last_puts_leave,
     open_session,
     setup_logging,
     stop_on_signals,
@@ -284,6 +285,7 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
                         )
                     )
                 )
+            let_last_puts_leave()
             for sub in subs:
                 sub.undeclare()
             heartbeat.undeclare()

@@ -59,6 +59,7 @@ from services.runtime import (
     RateStats,
     ZenohConfig,
     declare_alive,
+    let_last_puts_leave,
     open_session,
     setup_logging,
     stop_on_signals,
@@ -296,6 +297,7 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
             try:
                 backend.send_action(ZERO6, False)  # the robot is left at zero, never moving
                 log.info("%s: stopping: sent zero velocity", robot)
+                let_last_puts_leave()
             finally:
                 sub.undeclare()
                 mode_sub.undeclare()

@@ -48,6 +48,7 @@ from services.runtime import (
     Publisher,
     ZenohConfig,
     declare_alive,
+    let_last_puts_leave,
     open_session,
     setup_logging,
     source_of,
@@ -392,7 +393,7 @@ def main(cfg: SimServiceConfig, stop: threading.Event | None = None) -> None:
                         pass
                 if still:
                     break
-            time.sleep(0.02)  # the last states on their way before the publishers go
+            let_last_puts_leave()
             for inbox in inboxes:
                 inbox.undeclare()
             for r in robots:
