@@ -359,7 +359,10 @@ def test_a_live_cell_fed_malformed_samples_on_every_key_keeps_running_and_counts
             assert reasons <= RECEIVER_REASONS, (name, reasons)
     # robot_io's and the sim's counters, as they report them at their stop
     stats = json.loads((cell.out_dir / "stats" / "robot0.json").read_text())
-    assert 0 < sum(stats["rejected"].values()) <= sent[msg.JointVelocityCommand]
+    # (the receiver's rejections only: robot_io's gate also counts its own, e.g. a real command
+    # the loop saw too late on a loaded host, which no fuzzed sample caused)
+    received = {r: n for r, n in stats["rejected"].items() if r in RECEIVER_REASONS}
+    assert 0 < sum(received.values()) <= sent[msg.JointVelocityCommand], stats["rejected"]
     assert set(stats["rejected"]) <= RECEIVER_REASONS | {"stale"}, stats["rejected"]
     final = re.search(r"rejected hand poses (.*), commands (.*)$", logs[LOG_OF["sim"]], re.M)
     assert final is not None
