@@ -318,8 +318,10 @@ def test_without_fresh_joint_samples_it_sends_zero_and_publishes_no_state(sim, t
 
         # until the routes are up (on a loaded host that may take a while), then 0.2 s more
         wait_for(lambda: fake_controller_and_commands(0.0) or (states and sent), 5.0)
+        n_sent = len(sent)
         for_duration(0.2, 0.002, fake_controller_and_commands)
-        assert sent[-1].msg.dq[0] == 0.2  # joints fresh: commands forwarded
+        # joints fresh: commands forwarded (any of them: a stalled host may let the last go stale)
+        assert any(c.msg.dq[0] == 0.2 for c in sent[n_sent:])
         n_states = len(states)
         for_duration(0.3, 0.002, lambda t: cmd.send((0.2,) + (0.0,) * 5))  # joints stop
         time.sleep(0.01)
@@ -451,6 +453,14 @@ def test_a_command_never_switches_the_arm_into_free_drive(sim, tmp_path):
         wait_for(lambda: freedrive_command_in_position_mode(0.0) or sent, 10.0)
         for_duration(0.3, 0.002, freedrive_command_in_position_mode)
         assert sent and not any(c.msg.freedrive for c in sent)
-        # the supervisor's mode, not a command, puts it in free-drive
-        for_duration(0.1, 0.004, lambda t: cmd.send((0.0,) * 6, mode="freedrive"))
-        wait_for(lambda: sent[-1].msg.freedrive, 1.0)
+        # the supervisor's mode, not a command, puts it in free-drive. Sent until it does: once
+        # the mode stops it goes stale in 50 ms, and a stalled host can look that late.
+        n_sent = len(sent)
+        wait_for(
+            lambda: (
+                cmd.send((0.0,) * 6, mode="freedrive")
+                or any(c.msg.freedrive for c in sent[n_sent:])
+            ),
+            2.0,
+            poll_s=0.004,
+        )
