@@ -262,6 +262,7 @@ def test_at_shutdown_the_arm_is_left_still_even_with_a_hand_pressed_on_it():
         with running(main, cfg):
             wait_for(lambda: len(samples) > 10, 15.0)
             p_tcp = tcp_of(cell.robot("robot0"), samples[-1].msg.q)
+            n0 = len(samples)
             for_duration(
                 0.3,
                 0.01,
@@ -270,7 +271,8 @@ def test_at_shutdown_the_arm_is_left_still_even_with_a_hand_pressed_on_it():
                     place(client, "hand0", p_tcp + [0.0, 0.4 * t, 0.0]),  # pushing, 0.4 m/s
                 ),
             )
-            assert max(abs(v) for v in samples[-1].msg.dq) > 0.01  # the arm is moving
+            # the arm was moving (seen while pushed: a stalled host could see it after the push)
+            assert any(max(abs(v) for v in s.msg.dq) > 0.01 for s in samples[n0:])
         # the service has ended (running() joined it); its last states arrive and are still
         wait_for(lambda: max(abs(v) for v in samples[-1].msg.dq) < 1e-3, 1.0)
     finally:
