@@ -383,13 +383,16 @@ def test_two_robots_are_independent_and_sigint_leaves_the_robot_at_zero(sim, tmp
             for_duration(0.5, 0.002, both)
             time.sleep(0.05)
             moved = {r: q_of(s) - q0[r] for r, s in states.items()}
-        assert moved["robot0"][0] == pytest.approx(0.15, rel=0.25)
+        # Each arm moves its own joint, by up to what it was commanded (0.15 rad): a stalled
+        # host only makes it less (a late command is a stop), never more, and never the other.
+        assert 0.5 * 0.15 < moved["robot0"][0] < 1.25 * 0.15
         assert np.abs(moved["robot0"][1:]).max() < 1e-3
-        assert moved["robot1"][5] == pytest.approx(-0.15, rel=0.25)
+        assert -1.25 * 0.15 < moved["robot1"][5] < -0.5 * 0.15
         assert np.abs(moved["robot1"][:5]).max() < 1e-3
         # SIGINT while robot1 is being commanded to move
+        n_sent = len(sent1)
         for_duration(0.1, 0.002, lambda t: cmds["robot1"].send((0.0, 0.0, 0.0, 0.0, 0.0, 0.4)))
-        assert any(c.msg.dq[5] == 0.4 for c in sent1[-20:])
+        assert any(c.msg.dq[5] == 0.4 for c in sent1[n_sent:])
         proc.send_signal(signal.SIGINT)
         for_duration(0.1, 0.002, lambda t: cmds["robot1"].send((0.0, 0.0, 0.0, 0.0, 0.0, 0.4)))
         assert proc.wait(10) == 0
