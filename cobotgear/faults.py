@@ -41,7 +41,6 @@ import dataclasses
 import json
 import math
 import os
-import queue
 import signal
 import subprocess
 import sys
@@ -54,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from cobotgear.helper_process import HelperProcess, client_session, serve
 from common import keys
 from common import messages as msg
 from common.cell import CellConfig, load_cell, with_table_values, write_cell
@@ -661,35 +661,6 @@ def ahead_on_path(p: np.ndarray, closed: Sequence[Sequence[float]], d_m: float) 
 # on stdout, with times from time.monotonic_ns() (the same clock as the harness's, one host).
 
 
-def _client_session(endpoint: str, timeout_s: float = 30.0):
-    from services.runtime import ZenohConfig, open_session
-
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return open_session(ZenohConfig("client", connect=(endpoint,)))
-        except Exception:  # zenoh raises its own error type while nobody listens yet
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.05)
-
-
-def _requests() -> queue.Queue:
-    q: queue.Queue = queue.Queue()
-
-    def read() -> None:
-        for line in sys.stdin:
-            q.put(json.loads(line))
-        q.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
-    return q
-
-
-def _reply(obj: dict) -> None:
-    print(json.dumps(obj), flush=True)
-
-
 def glitch_positions(
     pattern: str, p: Sequence[float], away: Sequence[float]
 ) -> list[tuple[float, float, float]]:
@@ -721,8 +692,8 @@ def _fake_tracker_main(cell_path: str, hand: str, rate_hz: float) -> None:
     """The FakeTracker's process: publishes `hand` at `rate_hz` where it is told to be, as a
     Vive or AntiLatency tracker would (source FAKE_SOURCE, seq +1 per sample)."""
     cell = load_cell(cell_path)
-    requests = _requests()
-    with _client_session(cell.endpoint) as session:
+    period_ns = round(1e9 / rate_hz)
+    with client_session(cell.endpoint) as session:
         pub = session.declare_publisher(keys.hand_pose(cell.cell, hand), express=True)
         where: tuple[float, float, float] | None = None
         pattern: list[tuple[float, float, float]] = []
@@ -747,23 +718,13 @@ def _fake_tracker_main(cell_path: str, hand: str, rate_hz: float) -> None:
                 return now
             return put(where) if where is not None else None
 
-        period_ns = round(1e9 / rate_hz)
-        t_next = time.monotonic_ns()
-        _reply({"ready": True})
-        while True:
-            try:
-                req = requests.get(timeout=max(0.0, (t_next - time.monotonic_ns()) / 1e9))
-            except queue.Empty:
-                tick()
-                t_next = max(t_next + period_ns, time.monotonic_ns())
-                continue
-            if req is None:
-                break
+        def handle(req: dict) -> dict:
+            nonlocal where, pattern, i, pattern_end_ns
             if req["op"] == "place":
                 x, y, z = (float(v) for v in req["p"])
                 where = (x, y, z)
-                _reply({"t_ns": tick()})
-            elif req["op"] == "glitch":
+                return {"t_ns": tick()}
+            if req["op"] == "glitch":
                 assert where is not None, "glitch before place"
                 pattern, i = glitch_positions(req["pattern"], where, req["away"]), 0
                 d = req.get("duration_s")
@@ -774,9 +735,10 @@ def _fake_tracker_main(cell_path: str, hand: str, rate_hz: float) -> None:
                     time.sleep(max(0.0, (t_next - time.monotonic_ns()) / 1e9))
                     t1 = tick()
                     t_next += period_ns
-                _reply({"t0_ns": t0, "t1_ns": t1})
-            else:
-                _reply({"error": f"unknown op {req['op']!r}"})
+                return {"t0_ns": t0, "t1_ns": t1}
+            return {"error": f"unknown op {req['op']!r}"}
+
+        serve(handle, tick, period_ns)
         pub.undeclare()
 
 
@@ -910,8 +872,7 @@ def _attacker_main(cell_path: str, robot: str, hand: str) -> None:
     """A second client on the cell's endpoint, without credentials, that forges samples."""
     cell = load_cell(cell_path)
     spec = cell.robot(robot)
-    requests = _requests()
-    with _client_session(cell.endpoint) as session:
+    with client_session(cell.endpoint) as session:
         c = cell.cell
         a = _Attack(
             cell,
@@ -923,86 +884,48 @@ def _attacker_main(cell_path: str, robot: str, hand: str) -> None:
             _Latest(session, keys.hand_pose(c, hand), msg.HandPose),
         )
         pubs: dict[str, Any] = {}
-        _reply({"ready": True})
-        while (req := requests.get()) is not None:
+
+        def handle(req: dict) -> dict:
             build, needs = FORGERIES[req["forgery"]]
             deadline = time.monotonic() + 10.0
             while any(getattr(a, n).value is None for n in needs):
                 if time.monotonic() > deadline:
-                    _reply({"error": f"no real {', '.join(needs)} sample seen"})
-                    break
+                    return {"error": f"no real {', '.join(needs)} sample seen"}
                 time.sleep(0.005)
-            else:
-                rate, duration = req.get("rate_hz"), req.get("duration_s")
-                period_ns = round(1e9 / rate) if rate else 0
-                end_ns = None if duration is None else round(duration * 1e9)
-                t0 = t1 = time.monotonic_ns()
-                n = 0
-                while True:
-                    key, m = build(a, n)
-                    pub = pubs.get(key) or pubs.setdefault(
-                        key, session.declare_publisher(key, express=True)
-                    )
-                    pub.put(msg.encode(m))
-                    t1 = time.monotonic_ns()
-                    n += 1
-                    if end_ns is None or t1 - t0 >= end_ns:
-                        break
-                    wait = t0 + n * period_ns - time.monotonic_ns()
-                    if wait > 0:
-                        time.sleep(wait / 1e9)
-                _reply({"t0_ns": t0, "t1_ns": t1, "sent": n})
+            rate, duration = req.get("rate_hz"), req.get("duration_s")
+            period_ns = round(1e9 / rate) if rate else 0
+            end_ns = None if duration is None else round(duration * 1e9)
+            t0 = t1 = time.monotonic_ns()
+            n = 0
+            while True:
+                key, m = build(a, n)
+                pub = pubs.get(key) or pubs.setdefault(
+                    key, session.declare_publisher(key, express=True)
+                )
+                pub.put(msg.encode(m))
+                t1 = time.monotonic_ns()
+                n += 1
+                if end_ns is None or t1 - t0 >= end_ns:
+                    break
+                wait = t0 + n * period_ns - time.monotonic_ns()
+                if wait > 0:
+                    time.sleep(wait / 1e9)
+            return {"t0_ns": t0, "t1_ns": t1, "sent": n}
+
+        serve(handle)
         for p in pubs.values():
             p.undeclare()
 
 
-class Helper:
-    """One helper process (`fake-tracker` or `attacker`), asked one JSON request at a time."""
+class Helper(HelperProcess):
+    """One helper process (`fake-tracker` or `attacker`), its stderr in `log_path`."""
 
     def __init__(self, role: str, *args: str, log_path: Path) -> None:
         self._log = open(log_path, "w")  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cobotgear.faults", role, *args],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=self._log,
-            text=True,
-        )
-        self.role = role
-        self._ready = False
-
-    def _read(self) -> dict:
-        assert self.proc.stdout is not None
-        line = self.proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"the {self.role} helper ended (exit {self.proc.poll()})")
-        return json.loads(line)
-
-    def ready(self) -> None:
-        if not self._ready:
-            if self._read().get("ready") is not True:
-                raise RuntimeError(f"the {self.role} helper did not start")
-            self._ready = True
-
-    def ask(self, **req: Any) -> dict:
-        assert self.proc.stdin is not None
-        self.ready()
-        self.proc.stdin.write(json.dumps(req) + "\n")
-        self.proc.stdin.flush()
-        reply = self._read()
-        if "error" in reply:
-            raise RuntimeError(f"{self.role}: {reply['error']}")
-        return reply
+        super().__init__(f"{role} helper", ("cobotgear.faults", role, *args), stderr=self._log)
 
     def close(self) -> None:
-        if self.proc.stdin is not None and not self.proc.stdin.closed:
-            with contextlib.suppress(BrokenPipeError):
-                self.proc.stdin.close()
-        try:
-            self.proc.wait(10.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        super().close()
         self._log.close()
 
 
@@ -1176,7 +1099,7 @@ class Recorder:
     """
 
     def __init__(self, endpoint: str, cell: str, robot: str) -> None:
-        self.session = _client_session(endpoint)
+        self.session = client_session(endpoint)
         self.streams: dict[str, tuple[type[msg.WireMessage], list[tuple[int, bytes]]]] = {}
         self._subs = []
         for name, key, cls in (

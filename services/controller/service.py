@@ -14,6 +14,7 @@ the states alone, each one a control step here and two more hops (robot_io, the 
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -126,6 +127,30 @@ class _RobotLoop:
         self.last_goal: tuple | None = None
         self.last_mode: str | None = None
         self.seq = 0
+
+
+@dataclass
+class _Inputs:
+    """What the loop reads, filled by the subscribers: the latest samples, the hand filter
+    every hand sample goes through, the event that wakes the loop, and each hand's least dRO
+    over the robots (replaced whole by the loop), which decides whether its next sample does."""
+
+    hands: Latest
+    states: Latest
+    modes: Latest
+    plausible: HandFilter
+    wake: threading.Event
+    nearest: list[dict[str, float]]
+
+
+@dataclass
+class _Outputs:
+    """What the loop puts, per robot: commands, control telemetry, goals; and its heartbeat."""
+
+    commands: dict[str, Publisher]
+    telemetry: dict[str, Publisher]
+    goals: dict[str, Publisher]
+    heartbeat: Heartbeat
 
 
 class Step(NamedTuple):
@@ -246,39 +271,27 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
     robots = {r.name: _RobotLoop(cfg, r.name) for r in cfg.cell.robots}
     with open_session(cfg.zenoh) as session:
         subs = [session.declare_subscriber(keys.all_hand_poses(cell), hands.callback)]
-        cmd_pub, tel_pub, goal_pub = {}, {}, {}
         for name in robots:
             subs.append(session.declare_subscriber(keys.robot_state(cell, name), states.callback))
             subs.append(session.declare_subscriber(keys.robot_mode(cell, name), modes.callback))
-            cmd_pub[name] = Publisher(session, keys.joint_velocity_cmd(cell, name), express=True)
-            tel_pub[name] = Publisher(session, keys.control_telemetry(cell, name))
-            goal_pub[name] = Publisher(session, keys.robot_goal(cell, name))
+        out = _Outputs(
+            {n: Publisher(session, keys.joint_velocity_cmd(cell, n), express=True) for n in robots},
+            {n: Publisher(session, keys.control_telemetry(cell, n)) for n in robots},
+            {n: Publisher(session, keys.robot_goal(cell, n)) for n in robots},
+            Heartbeat(session, cell, "controller", cfg.id, cfg.rates.heartbeat_hz),
+        )
         # Alive only once subscribed: whoever waits for the token may publish at once.
         token = declare_alive(session, cell, "controller", cfg.id)
-        heartbeat = Heartbeat(session, cell, "controller", cfg.id, cfg.rates.heartbeat_hz)
         log.info("controlling %s, task %s", ", ".join(robots), cfg.task)
         try:
             _loop(
-                cfg,
-                stop,
-                log,
-                robots,
-                wake,
-                nearest,
-                plausible,
-                hands,
-                states,
-                modes,
-                cmd_pub,
-                tel_pub,
-                goal_pub,
-                heartbeat,
+                cfg, stop, log, robots, _Inputs(hands, states, modes, plausible, wake, nearest), out
             )
         finally:
             # Every exit, an exception included, leaves every robot commanded to zero.
             for name, r in robots.items():
                 r.seq += 1
-                cmd_pub[name].put(
+                out.commands[name].put(
                     msg.encode(
                         msg.JointVelocityCommand(
                             name, ZERO6, Mode.PROTECTIVE_STOP.value, seq=r.seq, t_ns=time.time_ns()
@@ -288,7 +301,7 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
             let_last_puts_leave()
             for sub in subs:
                 sub.undeclare()
-            heartbeat.undeclare()
+            out.heartbeat.undeclare()
             token.undeclare()
     log.info("stopped")
 
@@ -315,21 +328,14 @@ def input_status(cfg: ControllerConfig, robots, states: Latest, modes: Latest, n
 
 
 def _loop(
-    cfg,
-    stop,
-    log,
-    robots,
-    wake,
-    nearest,
-    plausible,
-    hands,
-    states,
-    modes,
-    cmd_pub,
-    tel_pub,
-    goal_pub,
-    heartbeat,
+    cfg: ControllerConfig,
+    stop: threading.Event,
+    log: logging.Logger,
+    robots: dict[str, _RobotLoop],
+    inputs: _Inputs,
+    out: _Outputs,
 ) -> None:
+    hands, states, modes = inputs.hands, inputs.states, inputs.modes
     idle_ns = int(1e9 / cfg.rate_hz)
     beat_ns = int(1e9 / cfg.rates.heartbeat_hz)
     tel_ns = int(1e9 / cfg.telemetry_hz) if cfg.telemetry_hz > 0 else None
@@ -339,10 +345,10 @@ def _loop(
         # Woken by a state, a near hand's sample (see main) or when a robot's least rate is due.
         now = time.monotonic_ns()
         due = min(r.last_cmd_ns + idle_ns for r in robots.values())
-        wake.wait(min(max(due - now, 0), beat_ns) / 1e9)
-        wake.clear()
+        inputs.wake.wait(min(max(due - now, 0), beat_ns) / 1e9)
+        inputs.wake.clear()
         now = time.monotonic_ns()
-        heartbeat.beat(now, input_status(cfg, robots, states, modes, now))
+        out.heartbeat.beat(now, input_status(cfg, robots, states, modes, now))
         hand_snapshot = hands.all()
         hand_conflict = conflict_fault("hand", hands.conflicts(now))
         for name, r in robots.items():
@@ -366,14 +372,14 @@ def _loop(
                     hand_conflict,
                 )
                 step = step_robot(
-                    r, cfg, state, modes.get(name), hand_snapshot, now, plausible, conflict
+                    r, cfg, state, modes.get(name), hand_snapshot, now, inputs.plausible, conflict
                 )
             except ValueError as exc:  # refused input: brake to zero, say why, keep running
                 log.warning("%s: refused input (%s), braking to zero", name, exc)
                 dq = tuple(r.controller.stop().tolist())
                 step = Step(dq, Mode.PROTECTIVE_STOP.value, 0, None, None)
             r.seq += 1
-            cmd_pub[name].put(
+            out.commands[name].put(
                 msg.encode(
                     msg.JointVelocityCommand(
                         name, step.dq, step.mode, step.hand_t_ns, seq=r.seq, t_ns=time.time_ns()
@@ -389,7 +395,7 @@ def _loop(
             ):
                 r.last_goal, r.last_goal_ns = (goal.p_cell_m, goal.v_cell_m_s), now
                 index = r.sequencer.index if r.sequencer is not None else 0
-                goal_pub[name].put(
+                out.goals[name].put(
                     msg.encode(
                         msg.RobotGoal(
                             name,
@@ -404,7 +410,7 @@ def _loop(
                 )
             if core_cmd is not None and tel_ns is not None and now - r.last_telemetry_ns >= tel_ns:
                 r.last_telemetry_ns = now
-                tel_pub[name].put(
+                out.telemetry[name].put(
                     msg.encode(
                         msg.ControlTelemetry(
                             name,
@@ -422,4 +428,4 @@ def _loop(
         for r in robots.values():
             for h, d in r.d_ro_m.items():
                 near[h] = min(d, near.get(h, d))
-        nearest[0] = near  # whether each hand's next sample wakes this loop
+        inputs.nearest[0] = near  # whether each hand's next sample wakes this loop

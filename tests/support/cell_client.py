@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
-import json
 import os
-import queue
 import signal
 import subprocess
 import sys
@@ -24,6 +22,7 @@ from typing import Generic, TypeVar
 
 import msgpack
 
+from cobotgear.helper_process import HelperProcess, client_session, serve
 from common import keys
 from common import messages as msg
 from services.runtime import ZenohConfig, open_session
@@ -250,29 +249,10 @@ class Stream(Generic[T]):
 def _publish_hands(
     endpoint: str, cell: str, hands: Sequence[str], rate_hz: float, source: str
 ) -> None:
-    """The hand publisher's process: JSON requests on stdin, one JSON reply line each on stdout.
-
-    Each placed hand is put every 1/rate_hz s. Requests: place (hand, p), silence (hand), raw
-    (hand, fields), seq (hand), gaps; EOF ends it. Replies carry monotonic times in ns.
+    """The hand publisher's process (cobotgear.helper_process): each placed hand is put every
+    1/rate_hz s. Requests: place (hand, p), silence (hand), raw (hand, fields), seq (hand), gaps.
     """
-    requests: queue.Queue = queue.Queue()
-
-    def read() -> None:
-        for line in sys.stdin:
-            requests.put(json.loads(line))
-        requests.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
-    deadline = time.monotonic() + 120.0
-    while True:  # started with the cell: its launcher may not listen yet
-        try:
-            session = open_session(ZenohConfig("client", connect=(endpoint,)))
-            break
-        except Exception:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.05)
-    with session:
+    with client_session(endpoint, timeout_s=120.0) as session:  # started with the cell
         pubs = {h: session.declare_publisher(keys.hand_pose(cell, h), express=True) for h in hands}
         where: dict[str, list[float] | None] = {h: None for h in hands}
         seq = {h: 0 for h in hands}
@@ -297,6 +277,11 @@ def _publish_hands(
             if where_since[h] < last_put[h]:  # not the first sample since `place`
                 max_gap[h] = max(max_gap[h], now - last_put[h])
             last_put[h] = now
+
+        def tick() -> None:
+            for h in hands:
+                if where[h] is not None:
+                    put_pose(h)
 
         def handle(req: dict) -> dict:
             op, h = req["op"], req.get("hand")
@@ -331,21 +316,7 @@ def _publish_hands(
                 return {"max_gap_ns": max_gap}
             return {"error": f"unknown op {op!r}"}
 
-        period_ns = int(1e9 / rate_hz)
-        t_next = time.monotonic_ns()
-        print(json.dumps({"ready": True}), flush=True)
-        while True:
-            try:
-                req = requests.get(timeout=max(0.0, (t_next - time.monotonic_ns()) / 1e9))
-            except queue.Empty:
-                for h in hands:
-                    if where[h] is not None:
-                        put_pose(h)
-                t_next = max(t_next + period_ns, time.monotonic_ns())
-                continue
-            if req is None:
-                break
-            print(json.dumps(handle(req)), flush=True)
+        serve(handle, tick, int(1e9 / rate_hz))
         for p in pubs.values():
             p.undeclare()
 
@@ -366,47 +337,18 @@ class Hands:
         rate_hz: float = 200.0,
         source: str = "test",
     ) -> None:
-        self._proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "tests.support.cell_client",
-                endpoint,
-                cell,
-                ",".join(hands),
-                str(rate_hz),
-                source,
-            ],
+        self._helper = HelperProcess(
+            "hand publisher",
+            ("tests.support.cell_client", endpoint, cell, ",".join(hands), str(rate_hz), source),
             cwd=REPO,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            text=True,
         )
-        self._lock = threading.Lock()
-        self._ready = False
 
     def ready(self) -> None:
         """Wait until the publisher's session is open (it can be started before the cell)."""
-        with self._lock:
-            if not self._ready:
-                if self._reply().get("ready") is not True:
-                    raise RuntimeError("the hand publisher did not start")
-                self._ready = True
-
-    def _reply(self) -> dict:
-        assert self._proc.stdout is not None
-        line = self._proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"the hand publisher ended (exit {self._proc.poll()})")
-        return json.loads(line)
+        self._helper.ready()
 
     def _ask(self, **req) -> dict:
-        assert self._proc.stdin is not None
-        self.ready()
-        with self._lock:
-            self._proc.stdin.write(json.dumps(req) + "\n")
-            self._proc.stdin.flush()
-            return self._reply()
+        return self._helper.ask(**req)
 
     def place(self, hand: str, p: Sequence[float]) -> int:
         """Publish `hand` at `p` (cell frame, m) from now on; the time of its first sample there."""
@@ -429,13 +371,7 @@ class Hands:
         return {h: ns / 1e9 for h, ns in self._ask(op="gaps")["max_gap_ns"].items()}
 
     def close(self) -> None:
-        if self._proc.stdin is not None and not self._proc.stdin.closed:
-            self._proc.stdin.close()
-        try:
-            self._proc.wait(10.0)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
+        self._helper.close()
 
 
 class Client:
