@@ -162,14 +162,23 @@ def declare_alive(
 SHUTDOWN_GRACE_S = 1.5  # after SIGINT/SIGTERM a service has this long to stop, then it exits
 
 
-LAST_WORDS_S = 0.02  # how long a service waits after its last puts before its session closes
+LAST_WORDS_S = 0.05  # how long a service waits after its last puts before its session closes
+LAST_WORDS_EVERY_S = 0.01  # and how often it repeats its final put meanwhile
 
 
-def let_last_puts_leave() -> None:
-    """Wait `LAST_WORDS_S` after a service's last puts (its zero commands, its final states):
+def let_last_puts_leave(again: Callable[[], object] | None = None) -> None:
+    """Wait `LAST_WORDS_S` after a service's last puts (its zero commands, its final states),
+    calling `again` (the final put once more: the zero command) every `LAST_WORDS_EVERY_S`.
+
     Zenoh sends a put asynchronously, and a session closed at once may drop what is still
-    queued, so a reader would see a moving command as the last one."""
-    time.sleep(LAST_WORDS_S)
+    queued; on a congested link a router drops a sample rather than block its other flows. Either
+    way a reader would see a moving command as the last one. The wait covers the first, the
+    repeats the second: five copies over 50 ms, not one."""
+    end = time.monotonic() + LAST_WORDS_S
+    while (left := end - time.monotonic()) > 0:
+        time.sleep(min(left, LAST_WORDS_EVERY_S))
+        if again is not None and time.monotonic() < end:
+            again()
 
 
 def stop_on_signals(grace_s: float = SHUTDOWN_GRACE_S) -> threading.Event:

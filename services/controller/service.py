@@ -289,21 +289,26 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
             )
         finally:
             # Every exit, an exception included, leaves every robot commanded to zero.
-            for name, r in robots.items():
-                r.seq += 1
-                out.commands[name].put(
-                    msg.encode(
-                        msg.JointVelocityCommand(
-                            name, ZERO6, Mode.PROTECTIVE_STOP.value, seq=r.seq, t_ns=time.time_ns()
-                        )
-                    )
-                )
-            let_last_puts_leave()
+            _command_zero(robots, out)
+            let_last_puts_leave(lambda: _command_zero(robots, out))
             for sub in subs:
                 sub.undeclare()
             out.heartbeat.undeclare()
             token.undeclare()
     log.info("stopped")
+
+
+def _command_zero(robots: dict[str, _RobotLoop], out: _Outputs) -> None:
+    """Every robot commanded to zero, in protective stop."""
+    for name, r in robots.items():
+        r.seq += 1
+        out.commands[name].put(
+            msg.encode(
+                msg.JointVelocityCommand(
+                    name, ZERO6, Mode.PROTECTIVE_STOP.value, seq=r.seq, t_ns=time.time_ns()
+                )
+            )
+        )
 
 
 def input_status(cfg: ControllerConfig, robots, states: Latest, modes: Latest, now_ns: int) -> str:

@@ -297,7 +297,7 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
             try:
                 backend.send_action(ZERO6, False)  # the robot is left at zero, never moving
                 log.info("%s: stopping: sent zero velocity", robot)
-                let_last_puts_leave()
+                let_last_puts_leave(lambda: backend.send_action(ZERO6, False))
             finally:
                 sub.undeclare()
                 mode_sub.undeclare()
