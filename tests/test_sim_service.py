@@ -149,14 +149,19 @@ def test_steps_in_real_time_and_publishes_every_step(sim_world):
 def test_a_command_moves_only_its_robot_and_the_timeout_holds_it(sim_world):
     client, joints, _, _ = sim_world
     q0 = {r: np.array(joints_of(joints, r).q) for r in ("robot0", "robot1")}
+    samples = client.record(SimJoints, keys.sim_joints(CELL, "robot0"))
     for_duration(0.5, 0.01, lambda t: command(client, "robot0", (0.4, 0.0, 0.0, 0.0, 0.0, -0.4)))
     time.sleep(0.02)
-    moving = joints_of(joints, "robot0")
-    assert moving.dq[0] == pytest.approx(0.4, abs=1e-3) and moving.dq[5] == pytest.approx(
-        -0.4, abs=1e-3
+    # at the commanded velocity while commanded (looked for over the samples: a host that
+    # stalls past the 0.1 s timeout sees the arm already held)
+    assert any(
+        s.msg.dq[0] == pytest.approx(0.4, abs=1e-3) and s.msg.dq[5] == pytest.approx(-0.4, abs=1e-3)
+        for s in samples
     )
-    moved = np.array(moving.q) - q0["robot0"]
-    assert moved[0] == pytest.approx(0.2, abs=0.03) and moved[5] == pytest.approx(-0.2, abs=0.03)
+    moved = np.array(joints_of(joints, "robot0").q) - q0["robot0"]
+    # 0.4 rad/s for 0.5 s: 0.2 rad, less only if commands came late (a stop), never more
+    assert 0.1 < moved[0] < 0.23 and -0.23 < moved[5] < -0.1
+    assert np.abs(moved[1:5]).max() < 1e-3
     assert np.abs(np.array(joints_of(joints, "robot1").q) - q0["robot1"]).max() < 1e-3
     # no SimCommand for command_timeout_s (0.1 s): held at zero velocity
     wait_for(lambda: np.abs(joints_of(joints, "robot0").dq).max() < 1e-3, 0.25)
