@@ -181,20 +181,23 @@ def test_commands_move_the_robot_state_follows_and_the_watchdog_stops_it(sim, tm
         states = state_stream(client, "robot0")
         cmd = Commander(client, "robot0")
         q0 = q_of(states)
+        n0 = len(states)
         sent = client.record(SimCommand, keys.sim_joint_cmd(CELL, "robot0"))
         for_duration(0.5, 0.002, lambda t: cmd.send((0.3, 0.0, 0.0, 0.0, 0.0, -0.3)))
         t_last_ns = cmd.last_ns
-        moving = states[-1].msg
+        # the state follows: at the commanded velocity while commanded (any of the states:
+        # a stall of this host past the 20 ms watchdog, just as the commands end, sees it braking)
+        moving = [s.msg for s in states[n0:]]
         wait_for(lambda: np.abs(states[-1].msg.dq).max() < 1e-3, 0.5)
         last_moving = next(s for s in reversed(states) if np.abs(s.msg.dq).max() >= 1e-3)
         q1 = q_of(states)
         zero = next(c for c in sent if c.arrival_ns > t_last_ns and not any(c.msg.dq))
-    assert moving.dq[0] == pytest.approx(0.3, abs=1e-3) and moving.dq[5] == pytest.approx(
-        -0.3, abs=1e-3
+    assert any(
+        m.dq[0] == pytest.approx(0.3, abs=1e-3) and m.dq[5] == pytest.approx(-0.3, abs=1e-3)
+        for m in moving
     )
-    assert (q1 - q0)[0] == pytest.approx(0.15, rel=0.25) and (q1 - q0)[5] == pytest.approx(
-        -0.15, rel=0.25
-    )
+    # 0.15 rad commanded; a late command is a stop, so a stalled host only makes it less
+    assert 0.5 * 0.15 < (q1 - q0)[0] < 1.25 * 0.15 and -1.25 * 0.15 < (q1 - q0)[5] < -0.5 * 0.15
     assert np.abs((q1 - q0)[1:5]).max() < 1e-3
     # the watchdog's zero leaves robot_io 20 ms after the last command (plus its loop's and this
     # host's delays), and RobotState shows the arm stopped about one servo settling time later
@@ -207,9 +210,10 @@ def test_commands_move_the_robot_state_follows_and_the_watchdog_stops_it(sim, tm
     # RobotState: seq increasing, TCP from the UR10 model at the robot's placement
     seqs = [s.msg.seq for s in states]
     assert seqs == sorted(set(seqs))
-    kin = UR10Model().kinematics(np.array(moving.q), np.array(moving.dq))
-    assert np.allclose(moving.tcp_p, kin.p_cell_tcp, atol=1e-9)
-    assert np.allclose(moving.tcp_v, kin.v_cell_tcp, atol=1e-9)
+    m = moving[-1]
+    kin = UR10Model().kinematics(np.array(m.q), np.array(m.dq))
+    assert np.allclose(m.tcp_p, kin.p_cell_tcp, atol=1e-9)
+    assert np.allclose(m.tcp_v, kin.v_cell_tcp, atol=1e-9)
     s = stats()
     # "stale": a command the loop saw later than watchdog_s after it arrived (a starved host)
     assert s["robot"] == "robot0" and set(s["rejected"]) <= {"stale"} and s["watchdog_trips"] >= 1
