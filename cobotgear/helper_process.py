@@ -25,18 +25,19 @@ from typing import IO, Any
 
 
 def client_session(endpoint: str, timeout_s: float = 30.0):
-    """A Zenoh client session on `endpoint`, retried every 50 ms for up to `timeout_s` (a helper
-    may start before the cell's launcher listens)."""
+    """A Zenoh client session on `endpoint`, waiting up to `timeout_s` for it to listen (a
+    helper may start before the cell's launcher), retried every 50 ms by Zenoh itself."""
     from services.runtime import ZenohConfig, open_session
 
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return open_session(ZenohConfig("client", connect=(endpoint,)))
-        except Exception:  # zenoh raises its own error type while nobody listens yet
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.05)
+    return open_session(
+        ZenohConfig(
+            "client",
+            connect=(endpoint,),
+            connect_timeout_s=timeout_s,
+            connect_retry_init_s=0.05,
+            connect_retry_max_s=0.05,
+        )
+    )
 
 
 def serve(

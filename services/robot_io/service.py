@@ -295,9 +295,13 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
                         state_periods.tick(now_ns)
         finally:
             try:
-                backend.send_action(ZERO6, False)  # the robot is left at zero, never moving
+
+                def zero() -> None:  # the robot is left at zero, never moving
+                    backend.send_action(ZERO6, False)
+
+                zero()
                 log.info("%s: stopping: sent zero velocity", robot)
-                let_last_puts_leave(lambda: backend.send_action(ZERO6, False))
+                let_last_puts_leave(zero)
             finally:
                 sub.undeclare()
                 mode_sub.undeclare()

@@ -75,8 +75,7 @@ class SimServiceConfig:
     rates: StreamRates = field(default_factory=StreamRates)  # the heartbeat's, from [rates]
     max_lag_steps: int = 5  # further behind than this → drop the backlog
     overrun_quiet_s: float = 1.0  # back in real time after this long without overrun
-    stop_steps: int = 250  # at shutdown, steps (at most, in real time) to bring the arms to a
-    # standstill
+    stop_steps: int = 250  # at shutdown, real-time steps (at most) to bring the arms to rest
 
     def __post_init__(self) -> None:
         if not isinstance(self.cell, CellConfig):
