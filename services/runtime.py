@@ -171,9 +171,9 @@ def let_last_puts_leave(again: Callable[[], object] | None = None) -> None:
     calling `again` (the final put once more: the zero command) every `LAST_WORDS_EVERY_S`.
 
     Zenoh sends a put asynchronously, and a session closed at once may drop what is still
-    queued; on a congested link a router drops a sample rather than block its other flows. Either
-    way a reader would see a moving command as the last one. The wait covers the first, the
-    repeats the second: five copies over 50 ms, not one."""
+    queued: the wait covers that. A final word put with `Publisher.put(last=True)` is not dropped
+    on a congested link; the repeats are a second line for any reader that lost the first copy
+    some other way (five copies over 50 ms, not one)."""
     end = time.monotonic() + LAST_WORDS_S
     while (left := end - time.monotonic()) > 0:
         time.sleep(min(left, LAST_WORDS_EVERY_S))
@@ -385,14 +385,40 @@ class Publisher:
     """
 
     def __init__(self, session: zenoh.Session, key: str, *, express: bool = False) -> None:
+        self._session, self._key, self._express = session, key, express
         self._pub = session.declare_publisher(key, express=express)
         self._id = self._pub.id
         self._sn = 0
 
-    def put(self, payload: bytes) -> None:
+    @property
+    def source(self) -> tuple[str, int]:
+        """What `source_of` gives for this publisher's samples."""
+        return (str(self._id.zid), self._id.eid)
+
+    def put(self, payload: bytes, *, last: bool = False) -> None:
+        """Put `payload`; `last` marks a final word (a zero command, a state at rest, at
+        shutdown), put with congestion control Block.
+
+        An ordinary sample is put with Drop, the right thing for a stream whose next sample
+        supersedes it: a full transmit queue (no free batch within 1 ms; an express sample takes
+        a batch of its own) drops it, here or in a router's egress to a slow subscriber, and a
+        reader then keeps the sample before it. A final word has no next sample, so it waits for
+        room instead (the router honours the sample's own congestion control;
+        tests/test_last_words.py). Same key, express flag and identity as the publisher's
+        samples, and behind them in the same queue."""
         self._sn += 1
         TRAFFIC.sent += 1
-        self._pub.put(payload, source_info=zenoh.SourceInfo(self._id, self._sn))
+        info = zenoh.SourceInfo(self._id, self._sn)
+        if last:
+            self._session.put(
+                self._key,
+                payload,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=self._express,
+                source_info=info,
+            )
+        else:
+            self._pub.put(payload, source_info=info)
 
     def undeclare(self) -> None:
         self._pub.undeclare()

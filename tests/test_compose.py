@@ -529,18 +529,42 @@ def test_down_leaves_every_robot_stopped(cell, intruder):
     commands = Stream(cell.session, keys.sim_joint_cmd("cell0", "robot0"), msg.SimCommand)
     try:
         joints.wait(lambda m, s: _moving(m), 60.0)  # down while the arm moves
+        # what robot_io and the sim say as they stop, for a failure's message
+        said = subprocess.Popen(
+            [*cell.compose, "logs", "-f", "--no-color", "robot_io-robot0", "sim"],
+            cwd=ROOT,
+            env=cell.env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         t0 = time.monotonic()
         down = cell.run("down", "-t", "10")
         print(f"compose down in {time.monotonic() - t0:.1f} s")
+        try:
+            log = said.communicate(timeout=30)[0]
+        except subprocess.TimeoutExpired:
+            said.kill()
+            log = said.communicate()[0]
+        last_said = [ln for ln in log.splitlines() if "stop" in ln or "free-drive" in ln][-12:]
         assert down.returncode == 0, down.stderr[-3000:]
         assert cell.containers() == []
-        _, _, last_cmd = commands.items[-1]
-        assert last_cmd.dq == (0.0,) * 6 and not last_cmd.freedrive, last_cmd
+        t_end, _, last_cmd = commands.items[-1]
+        assert last_cmd.dq == (0.0,) * 6 and not last_cmd.freedrive, (
+            [
+                (round(t - t_end, 3), m.seq, m.freedrive, max(map(abs, m.dq)))
+                for t, _, m in commands.items[-8:]
+            ],
+            last_said,
+        )
         _, _, last = joints.items[-1]
-        assert _still(last), [
-            (round(m.t_sim_s, 3), round(max(abs(v) for v in m.dq), 5))
-            for _, _, m in joints.items[-8:]
-        ]
+        assert _still(last), (
+            [
+                (round(m.t_sim_s, 3), round(max(abs(v) for v in m.dq), 5))
+                for _, _, m in joints.items[-8:]
+            ],
+            last_said,
+        )
     finally:
         joints.close()
         commands.close()

@@ -299,7 +299,8 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
 
 
 def _command_zero(robots: dict[str, _RobotLoop], out: _Outputs) -> None:
-    """Every robot commanded to zero, in protective stop."""
+    """Every robot commanded to zero, in protective stop: the controller's final word, put so
+    that no congestion drops it (`Publisher.put(last=True)`)."""
     for name, r in robots.items():
         r.seq += 1
         out.commands[name].put(
@@ -307,7 +308,8 @@ def _command_zero(robots: dict[str, _RobotLoop], out: _Outputs) -> None:
                 msg.JointVelocityCommand(
                     name, ZERO6, Mode.PROTECTIVE_STOP.value, seq=r.seq, t_ns=time.time_ns()
                 )
-            )
+            ),
+            last=True,
         )
 
 

@@ -51,9 +51,11 @@ class Backend(Protocol):
 
     def get_observation(self) -> Observation | None: ...
 
-    def send_action(self, dq_rad_s: np.ndarray, freedrive: bool) -> np.ndarray:
+    def send_action(
+        self, dq_rad_s: np.ndarray, freedrive: bool, *, last: bool = False
+    ) -> np.ndarray:
         """Send a joint-velocity set-point, rad/s (ignored when `freedrive`); return what was
-        sent."""
+        sent. `last`: the final set-point of a shutdown, which the link must not drop."""
         ...
 
     def disconnect(self) -> None: ...
@@ -107,7 +109,9 @@ class SimBackend:
             self._obs = Observation(np.array(msg.q), np.array(msg.dq), stamped.arrival_ns)
         return self._obs
 
-    def send_action(self, dq_rad_s: np.ndarray, freedrive: bool) -> np.ndarray:
+    def send_action(
+        self, dq_rad_s: np.ndarray, freedrive: bool, *, last: bool = False
+    ) -> np.ndarray:
         if self._pub is None:
             raise RuntimeError(f"SimBackend({self._robot!r}).send_action before connect()")
         if freedrive:
@@ -122,7 +126,7 @@ class SimBackend:
             seq=next(self._seq),
             t_ns=time.time_ns(),
         )
-        self._pub.put(encode(msg))
+        self._pub.put(encode(msg), last=last)  # a final zero waits for room, never dropped
         return sent
 
     def disconnect(self) -> None:

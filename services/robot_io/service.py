@@ -297,7 +297,7 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
             try:
 
                 def zero() -> None:  # the robot is left at zero, never moving
-                    backend.send_action(ZERO6, False)
+                    backend.send_action(ZERO6, False, last=True)
 
                 zero()
                 log.info("%s: stopping: sent zero velocity", robot)

@@ -369,7 +369,11 @@ class URBackend:
         with self._lock:
             return self._link.obs
 
-    def send_action(self, dq_rad_s: np.ndarray, freedrive: bool) -> np.ndarray:
+    def send_action(
+        self, dq_rad_s: np.ndarray, freedrive: bool, *, last: bool = False
+    ) -> np.ndarray:
+        # `last` needs nothing here: the set-point is handed to the RTDE thread, not a network
+        # that may drop it, and `disconnect` ends the stream with speedStop.
         now = self._now()
         if freedrive:
             dq = _ZERO6

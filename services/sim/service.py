@@ -373,7 +373,8 @@ def main(cfg: SimServiceConfig, stop: threading.Event | None = None) -> None:
                 still = True
                 for r in robots:
                     dq = sim.dq(r.name)
-                    still = still and float(np.abs(dq).max()) < STILL_RAD_S
+                    at_rest = float(np.abs(dq).max()) < STILL_RAD_S
+                    still = still and at_rest
                     try:
                         r.pub.put(
                             encode(
@@ -385,7 +386,8 @@ def main(cfg: SimServiceConfig, stop: threading.Event | None = None) -> None:
                                     seq=r.seq,
                                     t_ns=t_ns,
                                 )
-                            )
+                            ),
+                            last=at_rest,  # the state at rest is a final word: never dropped
                         )
                         r.seq += 1
                     except DecodeError:
