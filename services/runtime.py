@@ -163,22 +163,15 @@ SHUTDOWN_GRACE_S = 1.5  # after SIGINT/SIGTERM a service has this long to stop, 
 
 
 LAST_WORDS_S = 0.05  # how long a service waits after its last puts before its session closes
-LAST_WORDS_EVERY_S = 0.01  # and how often it repeats its final put meanwhile
 
 
-def let_last_puts_leave(again: Callable[[], object] | None = None) -> None:
-    """Wait `LAST_WORDS_S` after a service's last puts (its zero commands, its final states),
-    calling `again` (the final put once more: the zero command) every `LAST_WORDS_EVERY_S`.
+def let_last_puts_leave() -> None:
+    """Wait `LAST_WORDS_S` after a service's last puts (its zero commands, its final states).
 
     Zenoh sends a put asynchronously, and a session closed at once may drop what is still
-    queued: the wait covers that. A final word put with `Publisher.put(last=True)` is not dropped
-    on a congested link; the repeats are a second line for any reader that lost the first copy
-    some other way (five copies over 50 ms, not one)."""
-    end = time.monotonic() + LAST_WORDS_S
-    while (left := end - time.monotonic()) > 0:
-        time.sleep(min(left, LAST_WORDS_EVERY_S))
-        if again is not None and time.monotonic() < end:
-            again()
+    queued. On the way, a final word put with `Publisher.put(last=True)` is never dropped for
+    congestion; this wait lets it leave before the session goes."""
+    time.sleep(LAST_WORDS_S)
 
 
 def stop_on_signals(grace_s: float = SHUTDOWN_GRACE_S) -> threading.Event:

@@ -22,23 +22,33 @@ from tests.support.zenoh_client import wait_for
 KEY = "cobotgear/test/last_words"
 BURST = 20_000  # samples of 1 KiB put while the reader stalls: far more than the buffers hold
 BASE = 1 << 24  # the burst's first number (the probes before it count from 0)
-STALL_S = 0.5  # the reader's stall: well under Zenoh's wait_before_close (5 s) for Block
+END = (1 << 32) - 1  # the number of the marker put (last) after the burst
+STALL_S = 0.5  # the reader's longest stall: well under Zenoh's wait_before_close for Block
 
 
 def _burst(last: bool) -> tuple[list[int], set, tuple]:
-    """Put BURST samples (last or not) while the reader stalls; the numbers it got, the
-    identities they came with, and the publisher's own."""
+    """Put BURST samples (last or not) while the reader stalls, then an end marker (last); the
+    burst's numbers the reader got, the identities they came with, and the publisher's own."""
     ep = free_endpoint()
     got: list[int] = []
     sources: set = set()
-    release = threading.Event()
+    bursting, done = threading.Event(), threading.Event()
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
-        release.wait(5.0)  # the reader stalls until the burst is out (or blocked)
+        if bursting.is_set():  # starved: until the writer is through, or at most STALL_S
+            bursting.clear()
+            done.wait(STALL_S)
         with lock:
             got.append(int.from_bytes(sample.payload.to_bytes()[:4], "big"))
             sources.add(source_of(sample))
+
+    def write(pub: Publisher) -> None:
+        pad = bytes(1020)
+        for k in range(BURST):
+            pub.put((BASE + k).to_bytes(4, "big") + pad, last=last)
+        done.set()
+        pub.put(END.to_bytes(4, "big"), last=True)  # behind the burst in the same queue
 
     with (
         open_session(ZenohConfig("router", listen=(ep,))) as _router,
@@ -48,36 +58,24 @@ def _burst(last: bool) -> tuple[list[int], set, tuple]:
         sub = reader.declare_subscriber(KEY, on_sample)
         pub = Publisher(writer, KEY, express=True)
         probe = 0
-        while (
-            not got and probe < 1000
-        ):  # until the subscription has reached the writer through the router
-            release.set()
+        while not got and probe < 1000:  # until the subscription has reached the writer
             pub.put(probe.to_bytes(4, "big"))
             time.sleep(0.01)
             probe += 1
-        release.clear()  # the burst's numbers start at BASE, above every probe's
-        pad = bytes(1020)
-        putting = threading.Thread(
-            target=lambda: [
-                pub.put((BASE + k).to_bytes(4, "big") + pad, last=last) for k in range(BURST)
-            ]
-        )
+        bursting.set()
+        putting = threading.Thread(target=write, args=(pub,))
         putting.start()
-        time.sleep(STALL_S)
-        release.set()
         putting.join(30.0)
         assert not putting.is_alive(), "the writer is still blocked after the reader resumed"
 
-        def settled() -> bool:
-            n = len(got)
-            time.sleep(0.3)
-            return len(got) == n
+        def the_end_marker_arrived() -> bool:  # then all that was put before it has
+            return END in got
 
-        wait_for(settled, 30.0)
+        wait_for(the_end_marker_arrived, 30.0)
         own = pub.source
         sub.undeclare()
         pub.undeclare()
-    return [k - BASE for k in got if k >= BASE], sources, own
+    return [k - BASE for k in got if BASE <= k < END], sources, own
 
 
 @pytest.mark.timeout(120)

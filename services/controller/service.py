@@ -290,7 +290,7 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
         finally:
             # Every exit, an exception included, leaves every robot commanded to zero.
             _command_zero(robots, out)
-            let_last_puts_leave(lambda: _command_zero(robots, out))
+            let_last_puts_leave()
             for sub in subs:
                 sub.undeclare()
             out.heartbeat.undeclare()

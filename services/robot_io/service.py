@@ -295,13 +295,9 @@ def main(cfg: RobotIOConfig, stop: threading.Event | None = None) -> None:
                         state_periods.tick(now_ns)
         finally:
             try:
-
-                def zero() -> None:  # the robot is left at zero, never moving
-                    backend.send_action(ZERO6, False, last=True)
-
-                zero()
+                backend.send_action(ZERO6, False, last=True)  # left at zero, never moving
                 log.info("%s: stopping: sent zero velocity", robot)
-                let_last_puts_leave(zero)
+                let_last_puts_leave()
             finally:
                 sub.undeclare()
                 mode_sub.undeclare()
