@@ -364,7 +364,8 @@ LINK_LOSSES = {
 @pytest.mark.parametrize("loss", list(LINK_LOSSES))
 def test_a_lost_link_brakes_the_arm_and_nothing_moves_it_until_resumed_and_rearmed(emu, loss):
     """Whichever reconnects, nothing but zero reaches a script the backend has not armed, and
-    the arm moves again only after a resume, with the watchdog armed first. ur_rtde 1.6.5 may
+    the arm moves again only after a resume (again each time ur_rtde's reconnect replaced the
+    script after one), with the watchdog armed first. ur_rtde 1.6.5 may
     end the process hosting it in this race (its receive thread, once it has reconnected,
     keeps reconnecting, each time uploading its script again): then the arm must still stop."""
     command, reconnects = LINK_LOSSES[loss]
@@ -403,17 +404,35 @@ def test_a_lost_link_brakes_the_arm_and_nothing_moves_it_until_resumed_and_rearm
                     assert stays_still(rx, 0.3)  # reconnected, and held
                 else:  # its link stayed: it armed nothing while held, whatever ur_rtde did
                     assert child.last["reconnects"] == "0" and emu.count("watchdog set") == armed
-                with contextlib.suppress(OSError):
-                    child.send("resume")
-                wait_for(lambda: not child.alive or child.moving, 15.0)
+                resumed_until_moving(child, 30.0)
             if child.alive:
                 assert "resume ok" in child.lines
                 # state() first: its reply follows every line the emulator printed before it
-                assert emu.state()["watchdog"] == WATCHDOG and emu.count("watchdog set") > armed
+                watchdog = emu.state()["watchdog"]
+                assert emu.count("watchdog set") > armed  # armed again before it moved
+                if watchdog != WATCHDOG:
+                    # ur_rtde's receive thread reconnected again since, and its script, which
+                    # none arms, replaced ours: the backend must have stopped following it
+                    wait_for(lambda: not child.alive or child.hold != "none", 1.0)
             else:  # ur_rtde's race, not the backend's: the arm stopped regardless
                 print(f"{loss}: the backend's process ended ({child.proc.returncode})")
                 wait_for(lambda: at_rest(rx), 10.0)
                 assert stays_still(rx, 0.5)
+
+
+def resumed_until_moving(child: BackendProcess, timeout_s: float) -> None:
+    """Resume, as an operator would again each time the arm is held anew: ur_rtde 1.6.5's
+    receive thread can keep reconnecting after a lost control link, and each of its uploads
+    replaces the armed script, which the backend answers with a hold of its own."""
+    deadline, sent = time.monotonic() + timeout_s, -1.0
+    while child.alive and not child.moving:
+        now = time.monotonic()
+        assert now < deadline, f"not following within {timeout_s} s: {child.lines[-10:]}"
+        if child.hold == "awaiting_resume" and now - sent > 0.5:
+            with contextlib.suppress(OSError):
+                child.send("resume")
+            sent = now
+        time.sleep(0.005)
 
 
 def test_the_watchdog_is_armed_at_its_configured_rate_before_anything_moves(emu):

@@ -91,7 +91,10 @@ class BackendProcess:
 
     @property
     def moving(self) -> bool:
-        return self._last().get("moving") == "True"
+        """Following `DQ`, not held: a held arm can move for a few periods on the command
+        ur_rtde passes to the script its reconnect uploads, before the backend's brake lands."""
+        last = self._last()
+        return last.get("hold") == "none" and last.get("moving") == "True"
 
     @property
     def alive(self) -> bool:
