@@ -123,10 +123,19 @@ def rig(request, tmp_path_factory):
             publisher.close()
 
 
-ONE_IDLE = (("robot0",), ("hand0",), "idle")
+# The idle cell is for the tree's free-drive latch and the bad-sample counts, not for freshness
+# (TestTriangleRobot holds the default limits): on a slow CI run every one of the free-drive
+# test's three attempts met a stop for a state 58-76 ms old, so it allows what TWO_BY_THREE does.
+ONE_IDLE = (
+    ("robot0",),
+    ("hand0",),
+    "idle",
+    ("--hand-stale", "0.2", "--state-stale", "0.2"),
+)
 ONE_TRIANGLE = (("robot0",), ("hand0",), "triangle")
 # Nine processes and this test's own three-hand publisher on two cores: the publisher's gaps
-# reach 120 ms and states 60 ms, each a protective stop at the default limits. This cell is for
+# reach 120 ms and states 60 ms (133 ms in one slow CI run, when neither robot reached its goal
+# within 60 s for the stops), each a protective stop at the default limits. This cell is for
 # avoidance and the task (TestTriangleRobot holds the default limits), so it allows more: and
 # a stall of the whole machine over 1 s (four services silent at once, seen once in CI) is
 # reported, not a failed run.
@@ -134,7 +143,7 @@ TWO_BY_THREE = (
     ("robot0", "robot1"),
     ("hand0", "hand1", "hand2"),
     "triangle",
-    ("--hand-stale", "0.2", "--state-stale", "0.1", "--hung-fail", "3"),
+    ("--hand-stale", "0.2", "--state-stale", "0.2", "--hung-fail", "3"),
 )
 R, H = "robot0", "hand0"
 BEYOND_C = (0.0, 2.0, 0.45)  # a hand 1 m beyond TRI_C: seen, and out of every zone
