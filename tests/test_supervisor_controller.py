@@ -1,5 +1,6 @@
 """Supervisor and controller services over real Zenoh sessions on loopback (threads, real main)."""
 
+import dataclasses
 import threading
 import time
 
@@ -272,3 +273,50 @@ def test_a_flood_is_dropped_before_it_is_decoded_and_counted():
     allowed = sum(limit.allow("k", t * 100_000) for t in range(20_000))  # 10 kHz for 2 s
     assert 2000 <= allowed <= 2000 + 50 + 1  # the rate, plus one burst
     assert all(limit.allow("other", t * 1_000_000) for t in range(100))  # per key
+
+
+@pytest.mark.parametrize("step_on_hands", [True, False])
+def test_a_near_hands_sample_is_stepped_on_at_once_or_waits_for_the_next_state(hub, step_on_hands):
+    """`step_on_hands` (bench levers: steps): a new sample of a hand near the arm gives a
+    command at once, carrying its stamp; or, with False, no command until the next state, whose
+    command carries it. The least rate is 1 Hz here, so no idle step falls inside the test."""
+    session, ep = hub
+    cmds = Collector(session, keys.joint_velocity_cmd("cell0", "robot0"), msg.JointVelocityCommand)
+    cfg = ControllerConfig(
+        CELL, zenoh=ZenohConfig(connect=(ep,)), rate_hz=1.0, step_on_hands=step_on_hands
+    )
+    stop, t = _run(controller_main, cfg)
+    try:
+        wait_alive(session, "cell0", "controller", "0")
+        state_pub = session.declare_publisher(keys.robot_state("cell0", "robot0"))
+        mode_pub = session.declare_publisher(keys.robot_mode("cell0", "robot0"))
+        hand_pub = session.declare_publisher(keys.hand_pose("cell0", "hand0"))
+
+        def hand(seq: int, p) -> int:
+            t_ns = time.time_ns()
+            pose = msg.HandPose("hand0", tuple(p + [0.0, 0.3, 0.0]), None, True, "test", seq=seq)
+            hand_pub.put(msg.encode(dataclasses.replace(pose, t_ns=t_ns)))
+            return t_ns
+
+        seq = 0
+        for seq in range(1, 20):  # states, a mode and the hand 0.3 m off the tool: near
+            state, p = _state(seq)
+            state_pub.put(msg.encode(state))
+            mode_pub.put(msg.encode(msg.RobotMode("robot0", "position", seq=seq)))
+            stamp = hand(seq, p)
+            time.sleep(0.004)
+        cmds.wait_for(lambda c: c.hand_t_ns == stamp)  # the hand is near at the robot's step
+        time.sleep(0.2)  # every command of those states has arrived
+        before = len(cmds.items)
+        stamp = hand(20, p)  # a new sample of the near hand, no state
+        if step_on_hands:
+            cmds.wait_for(lambda c: c.hand_t_ns == stamp, 0.5)
+        else:
+            time.sleep(0.3)
+            assert len(cmds.items) == before, cmds.items[before:]  # it waits for the state
+            state_pub.put(msg.encode(_state(20)[0]))
+            cmds.wait_for(lambda c: c.hand_t_ns == stamp, 0.5)  # whose command carries it
+    finally:
+        stop.set()
+        t.join(5)
+    assert not t.is_alive()

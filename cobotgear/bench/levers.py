@@ -19,7 +19,13 @@ run, so a lever that is not measured to win in every pair is not kept. Today's l
   variable), Python's own against `freeze`;
 * `transport` (target: the e2e p99): the cell's Zenoh endpoint on this host, TCP on loopback
   against a Unix socket (`unixsock-stream/PATH`, which the cell file's `endpoint` takes); the
-  floor runs on the same transport, so each has its own floor.
+  floor runs on the same transport, so each has its own floor;
+* `steps` (target: the control path's share of a core): what the controller steps on, every
+  input (each robot state, and each sample of a hand within `react_radius_m` of the arm)
+  against the robot's states alone (`[controller] step_on_hands = false`: a hand's sample waits
+  for the next state, at most one arm period, 2 ms). The arm takes one command per period, so a step on a
+  hand's sample is followed within that period by the step on the next state, and the robot
+  acts on the later one.
 """
 
 from __future__ import annotations
@@ -62,6 +68,12 @@ def _transport(value: str, duration_s: float) -> dict:
     return case(1, 1, duration_s, endpoint=_unix_socket if value == "unixsock" else None)
 
 
+def _steps(value: str, duration_s: float) -> dict:
+    from cobotgear.bench.pipeline import case
+
+    return case(1, 1, duration_s, tables={"controller": {"step_on_hands": value == "inputs"}})
+
+
 @dataclass(frozen=True)
 class Lever:
     values: tuple[str, ...]  # the baseline first
@@ -72,6 +84,7 @@ class Lever:
 LEVERS: dict[str, Lever] = {
     "gc": Lever(("python", "freeze"), "control_path_gc_max_ms", _gc),
     "transport": Lever(("tcp", "unixsock"), "e2e_p99_ms", _transport),
+    "steps": Lever(("inputs", "states"), "control_path_pct", _steps),
 }
 
 

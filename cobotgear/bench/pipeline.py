@@ -22,8 +22,9 @@ import dataclasses
 import json
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -120,15 +121,18 @@ def case(
     duration_s: float = 12.0,
     warmup_s: float = 2.0,
     endpoint: Callable[[Path], str] | None = None,
+    tables: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict:
     """One case, cell then floor: its figures, the latency distributions among them.
     `endpoint(directory)`: the Zenoh endpoint each of the two runs listens on, given a scratch
-    directory of its own (default: a free TCP port on loopback)."""
+    directory of its own (default: a free TCP port on loopback). `tables`: cell-file values
+    the cell runs with (`{"controller": {"step_on_hands": False}}`); the floor has no use for
+    them."""
     from cobotgear.bench.floor import run_floor
     from cobotgear.bench.host import free_endpoint
     from cobotgear.launcher import UpConfig, plan
     from cobotgear.launcher import main as up
-    from common.cell import CellConfig
+    from common.cell import CellConfig, with_table_values
 
     def where(directory: Path) -> str:
         return free_endpoint() if endpoint is None else endpoint(directory)
@@ -138,6 +142,8 @@ def case(
         cell = dataclasses.replace(
             CellConfig.local(n_robots, n_hands), endpoint=where(root / "cell-endpoint")
         )
+        for table, values in (tables or {}).items():
+            cell = with_table_values(cell, table, **values)
         cfg = UpConfig(cell, "synthetic", None, "triangle", duration_s, out_dir=root / "cell")
         load_before = os.getloadavg()[0]
         code = _with_traffic_dir(root / "cell" / "traffic", lambda: up(cfg, quiet=True))

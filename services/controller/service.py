@@ -72,6 +72,8 @@ class ControllerConfig:
     goal_hz: float = 10.0  # Goal republish rate (also sent on every change)
     react_radius_m: float = 0.5  # a new sample of a hand this close to the arm (its dRO at the
     # robot's last step) is acted on at once; farther hands wait for the robot's next state
+    step_on_hands: bool = True  # False: near hands' samples wait for the next state too (one
+    # arm period at most), so the controller steps once per state (`cobotgear bench levers`)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     id: str = "0"  # instance id, in the liveliness key
     rates: StreamRates = field(default_factory=StreamRates)  # flood limits, from [rates]
@@ -251,7 +253,7 @@ def main(cfg: ControllerConfig, stop: threading.Event | None = None) -> None:
 
         def on_hand(stamped: msg.Stamped) -> None:  # subscriber thread: never blocks
             plausible.feed(stamped)  # every sample through the filter (see HandFilter)
-            if nearest[0].get(stamped.msg.hand, 0.0) < cfg.react_radius_m:
+            if cfg.step_on_hands and nearest[0].get(stamped.msg.hand, 0.0) < cfg.react_radius_m:
                 node.wake.set()  # a hand near some robot (or not seen yet) is acted on at once
 
         inputs = _Inputs(
@@ -402,13 +404,17 @@ def _due(
     now: int,
     idle_ns: int,
 ) -> bool:
-    """A step is due on a new state, a new sample of a hand near the robot, or its least rate."""
+    """A step is due on a new state, a new sample of a hand near the robot (unless it waits
+    for the next state: `step_on_hands`), or its least rate."""
     return (
         (state.msg.seq if state is not None else -1) != r.state_seq
         or now - r.last_cmd_ns >= idle_ns
-        or any(
-            s.msg.t_ns != r.hand_t_ns.get(h) and r.d_ro_m.get(h, 0.0) < cfg.react_radius_m
-            for h, s in hands.items()
+        or (
+            cfg.step_on_hands
+            and any(
+                s.msg.t_ns != r.hand_t_ns.get(h) and r.d_ro_m.get(h, 0.0) < cfg.react_radius_m
+                for h, s in hands.items()
+            )
         )
     )
 
