@@ -40,6 +40,7 @@ from common.messages import Message, Stamped
 from services.runtime.inbox import Inbox
 from services.runtime.lifecycle import (
     let_last_puts_leave,
+    release_memory,
     settle_memory,
     setup_logging,
     stop_on_signals,
@@ -222,6 +223,7 @@ class Node:
             if self._session is not None:
                 self._session.close()
                 self._session = None
+            release_memory()
         if errors and exc is None:
             raise errors[0]
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from cobotgear.bench.levers import winner
-from services.runtime.lifecycle import GC_DEFAULT, GC_ENV, settle_memory
+from services.runtime.lifecycle import GC_DEFAULT, GC_ENV, release_memory, settle_memory
 from services.runtime.traffic import Traffic
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,6 +61,14 @@ def test_freeze_takes_the_start_up_heap_out_of_every_later_pass(monkeypatch, unf
     assert len(gc.get_objects(generation=2)) < before / 100
 
 
+def test_what_was_frozen_is_released_at_the_end(monkeypatch, unfrozen):
+    monkeypatch.setenv(GC_ENV, "freeze")
+    settle_memory(logging.getLogger("test"))
+    assert gc.get_freeze_count() > 0
+    release_memory()
+    assert gc.get_freeze_count() == 0
+
+
 def test_the_python_policy_leaves_the_collector_as_python_has_it(monkeypatch, unfrozen):
     monkeypatch.setenv(GC_ENV, "python")
     frozen = gc.get_freeze_count()
@@ -68,11 +76,10 @@ def test_the_python_policy_leaves_the_collector_as_python_has_it(monkeypatch, un
     assert gc.get_freeze_count() == frozen
 
 
-def test_without_a_policy_a_service_keeps_pythons_collector(monkeypatch, unfrozen):
+def test_without_a_policy_a_service_freezes_what_start_up_left(monkeypatch, unfrozen):
     monkeypatch.delenv(GC_ENV, raising=False)
-    frozen = gc.get_freeze_count()
-    assert settle_memory(logging.getLogger("test")) == GC_DEFAULT == "python"
-    assert gc.get_freeze_count() == frozen
+    assert settle_memory(logging.getLogger("test")) == GC_DEFAULT == "freeze"
+    assert gc.get_freeze_count() > 0
 
 
 def test_an_unknown_policy_is_logged_and_the_default_used(monkeypatch, caplog, unfrozen):
@@ -80,7 +87,7 @@ def test_an_unknown_policy_is_logged_and_the_default_used(monkeypatch, caplog, u
     with caplog.at_level(logging.ERROR):
         assert settle_memory(logging.getLogger("test")) == GC_DEFAULT
     assert "COBOTGEAR_GC='sometimes' is not a collector policy (python, freeze)" in caplog.text
-    assert gc.get_freeze_count() == 0  # the default: nothing frozen
+    assert gc.get_freeze_count() > 0  # the default: frozen
 
 
 @pytest.mark.parametrize("policy", ["python", "freeze"])

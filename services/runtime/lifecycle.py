@@ -16,7 +16,7 @@ from services.runtime.traffic import TRAFFIC, TRAFFIC_DIR_ENV
 
 GC_ENV = "COBOTGEAR_GC"  # the collector's policy once a service is up: see `settle_memory`
 GC_POLICIES = ("python", "freeze")
-GC_DEFAULT = "python"  # `freeze` was measured and not kept (docs/performance.md, Levers)
+GC_DEFAULT = "freeze"  # measured and kept in `cobotgear bench levers` (docs/performance.md)
 SHUTDOWN_GRACE_S = 1.5  # after SIGINT/SIGTERM a service has this long to stop, then it exits
 LAST_WORDS_S = 0.05  # how long a service waits after its last puts before its session closes
 
@@ -55,6 +55,13 @@ def settle_memory(log: logging.Logger) -> str:
         gc.collect()
         gc.freeze()
     return policy
+
+
+def release_memory() -> None:
+    """Undo `freeze` at the end (a service's `Node` does, as it closes): a frozen object is never
+    freed, so the interpreter's exit would leave the start-up heap standing, and ruckig's
+    extension (built with nanobind) would report each of its objects in it as leaked."""
+    gc.unfreeze()
 
 
 def let_last_puts_leave() -> None:
