@@ -266,6 +266,21 @@ def test_a_bad_option_exits_2_with_the_config_message(argv, message):
     assert done.returncode == 2 and done.stderr.strip() == message
 
 
+def test_a_step_on_hands_that_is_not_a_boolean_exits_2_naming_it(tmp_path):
+    import subprocess
+    import sys
+
+    cell = tmp_path / "cell.toml"
+    cell.write_text('[controller]\nstep_on_hands = "false"\n')  # a string: truthy
+    argv = [sys.executable, "-m", "services.controller", "--cell", str(cell)]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.strip() == (
+        "cobotgear controller: error: ControllerConfig.step_on_hands = 'false': "
+        "must be true or false"
+    )
+
+
 def test_a_flood_is_dropped_before_it_is_decoded_and_counted():
     from services.runtime.ratelimit import RateLimit
 

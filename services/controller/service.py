@@ -88,6 +88,10 @@ class ControllerConfig:
         check_range(self, "telemetry_hz", 0.0, 1000.0, "Hz")
         check_range(self, "goal_hz", 0.0, 1000.0, "Hz", lo_open=True)
         check_range(self, "react_radius_m", 0.0, 10.0, "m")
+        if type(self.step_on_hands) is not bool:
+            raise ValueError(
+                f"ControllerConfig.step_on_hands = {self.step_on_hands!r}: must be true or false"
+            )
         if self.task not in ("triangle", "pickplace", "idle") and not Path(self.task).is_file():
             raise ValueError(
                 f"ControllerConfig.task = {self.task!r}: must be triangle, pickplace, "
