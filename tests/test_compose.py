@@ -631,8 +631,16 @@ def test_down_leaves_every_robot_stopped(cell, intruder):
             said.kill()
             log = said.communicate()[0]
         last_said = [ln for ln in log.splitlines() if "stop" in ln or "free-drive" in ln][-12:]
-        assert down.returncode == 0, down.stderr[-3000:]
-        assert cell.containers() == []
+        gone = cell.containers() == []
+        if down.returncode != 0 and gone and "has active endpoints" in down.stderr:
+            # Every container stopped and removed, and the engine still holding an endpoint on
+            # the project's network, with no container on it (seen once in CI, Docker 20.10: a
+            # `docker network rm` afterwards failed the same way). The engine's leftover, not
+            # the cell's: said, and what this test is about checked below.
+            print(f"compose down: {down.stderr.strip().splitlines()[-1]}")
+        else:
+            assert down.returncode == 0, down.stderr[-3000:]
+        assert gone
         t_end, _, last_cmd = commands.items[-1]
         assert last_cmd.dq == (0.0,) * 6 and not last_cmd.freedrive, (
             [
