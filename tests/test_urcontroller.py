@@ -406,7 +406,8 @@ def test_after_a_dropped_connection_the_watched_script_ends_and_any_new_one_is_u
     script ends (the watchdog expires, or ur_rtde stops it on reconnecting). What ur_rtde 1.6.5
     does next is a race between its receive thread and the caller's, both reconnecting: it either
     uploads its script again, without the watchdog, and the arm moves on unwatched once the client
-    is gone, or the client process dies first and the arm stays stopped."""
+    is gone, or the client process dies first (or hangs, uploading nothing) and the arm stays
+    stopped."""
     client = subprocess.Popen(
         [sys.executable, "-c", USER_SCRIPT, emu.host],
         stdout=subprocess.PIPE,
@@ -420,13 +421,18 @@ def test_after_a_dropped_connection_the_watched_script_ends_and_any_new_one_is_u
         scripts = emu.count("program playing")
         dropped = len(emu.lines)
         emu.send("drop")
-        reuploaded = wait_for(
-            lambda: (
-                (emu.count("program playing") > scripts and "reuploaded")
-                or (client.poll() is not None and "client died")
-            ),
-            20.0,
-        )
+        deadline, reuploaded = time.monotonic() + 20.0, ""
+        while not reuploaded:
+            if emu.count("program playing") > scripts:
+                reuploaded = "reuploaded"
+            elif client.poll() is not None:
+                reuploaded = "client died"
+            elif time.monotonic() > deadline:
+                # the third way, seen once in CI: neither thread gets through its reconnect, and
+                # the client lives on, streaming nothing and uploading nothing
+                reuploaded = "client hung"
+            time.sleep(0.002)
+        print(f"after the drop: {reuploaded}")
     finally:
         client.kill()
         client.wait(10)
