@@ -3,7 +3,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 
 .PHONY: demo test lint experiments bench figures results results-experiments results-bench \
-	results-faults results-campaign results-campaign-default results-sweep results-levers results-availability clean
+	results-faults results-campaign results-campaign-default results-campaign-moving \
+	results-sweep results-levers results-availability clean
 
 # The venv is (re)built whenever the dependency pins change.
 $(VENV)/.installed: pyproject.toml constraints.txt
@@ -49,7 +50,7 @@ figures: $(VENV)/.installed
 # take ~11 min and the pipeline ~3 min of a live cell each (run on an otherwise idle machine),
 # the campaign ~25 min and the sweep ~15 min.
 results: results-experiments results-bench results-levers results-availability results-faults \
-	results-campaign results-campaign-default results-sweep
+	results-campaign results-campaign-default results-campaign-moving results-sweep
 	$(MAKE) figures
 
 results-experiments: experiments
@@ -88,6 +89,13 @@ results-campaign-default: $(VENV)/.installed
 	$(BIN)/cobotgear campaign --n 1000 --seed 2027 --out out/campaign-default --no-progress
 	mkdir -p results/campaign-default
 	cp out/campaign-default/summary.json out/campaign-default/summary.md results/campaign-default/
+
+# The whole-arm law with the hands' velocities over the default's 1000 scenarios (~12 min)
+results-campaign-moving: $(VENV)/.installed
+	$(BIN)/cobotgear campaign --n 1000 --seed 2027 --method whole_arm_v --out out/campaign-v2027 \
+		--no-progress
+	mkdir -p results/campaign-moving
+	cp out/campaign-v2027/summary.json out/campaign-v2027/summary.md results/campaign-moving/
 
 # Each performance lever in the pipeline's 1x1 case, with it and without (~10 min)
 results-levers: $(VENV)/.installed

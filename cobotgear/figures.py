@@ -88,6 +88,11 @@ RESULTS: dict[str, tuple[str, str, tuple[str, ...]]] = {
         "make results-campaign",
         ("methods", "campaign", "default_method"),
     ),
+    "campaign_moving": (
+        "results/campaign-moving/summary.json",
+        "make results-campaign-moving",
+        ("campaign", "methods", "default_method"),
+    ),
 }
 PROVENANCE_KEYS = ("command", "date", "commit", "dirty", "machine", "duration_s")
 MACHINE_KEYS = ("cpu", "cores", "ram_gib", "python", "load_average")
@@ -707,10 +712,17 @@ def campaign_table(summary: dict) -> str:
     )
 
 
+def _method_of(summary: dict) -> str:
+    """The method a one-method campaign ran, else the default."""
+    methods = summary["methods"]
+    return next(iter(methods)) if len(methods) == 1 else summary["default_method"]
+
+
 def campaign_default(summary: dict) -> str:
-    """The default method's own campaign: the table, the share of scenarios with a robot-caused
-    contact (with its interval), each such scenario, and the wall time per scenario."""
-    method = summary["default_method"]
+    """A one-method campaign (the default's own, or another's on the same seed): the table, the
+    share of scenarios with a robot-caused contact (with its interval), each such scenario, and
+    the wall time per scenario."""
+    method = _method_of(summary)
     m = summary["methods"][method]
     a, n = m["all"], m["all"]["n"]
     share = a["any_robot_caused_contact"]
@@ -738,18 +750,32 @@ def campaign_default(summary: dict) -> str:
     )
 
 
-def campaign_default_brief(summary: dict) -> str:
-    """One sentence for the README: the default method's own campaign."""
-    method = summary["default_method"]
-    a = summary["methods"][method]["all"]
+def _caused(summary: dict) -> str:
+    """A one-method campaign's scenarios with a robot-caused contact, with the share and its
+    interval, and the fastest such contact."""
+    a = summary["methods"][_method_of(summary)]["all"]
     share = a["any_robot_caused_contact"]
     lo, hi = share["ci95"]
     fastest = a["robot_caused_speed_m_s"]["max"]
     speed = "" if fastest is None else f", the fastest toward the hand at {fastest:.3f} m/s"
     return (
-        f"`{method}` alone over {a['n']} scenarios of seed {summary['campaign']['seed']}: "
         f"{share['k']} with a robot-caused contact ({100 * share['value']:.1f} %, 95 % interval "
-        f"{100 * lo:.1f}–{100 * hi:.1f} %{speed}); "
+        f"{100 * lo:.1f}–{100 * hi:.1f} %{speed})"
+    )
+
+
+def campaign_default_brief(summary: dict, other: dict) -> str:
+    """One sentence for the README: the default method's own campaign, and `other` (another
+    method's) when it ran the same scenarios."""
+    method, a = summary["default_method"], summary["methods"][summary["default_method"]]["all"]
+    same = (other["campaign"]["seed"], other["campaign"]["n_per_method"]) == (
+        summary["campaign"]["seed"],
+        summary["campaign"]["n_per_method"],
+    )
+    also = f"; `{_method_of(other)}` on the same scenarios: {_caused(other)}" if same else ""
+    return (
+        f"`{method}` alone over {a['n']} scenarios of seed {summary['campaign']['seed']}: "
+        f"{_caused(summary)}{also}; "
         f"[docs/campaign.md](docs/campaign.md#the-default-method-alone-1000-scenarios) says what they are."
     )
 
@@ -789,7 +815,8 @@ BLOCKS: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
     "bench-levers": (("levers",), bench_levers),
     "bench-availability": (("availability", "availability_realtime"), bench_availability),
     "campaign-default": (("campaign_default",), campaign_default),
-    "campaign-default-brief": (("campaign_default",), campaign_default_brief),
+    "campaign-default-brief": (("campaign_default", "campaign_moving"), campaign_default_brief),
+    "campaign-moving": (("campaign_moving",), campaign_default),
     "campaign-families": (("campaign",), campaign_families),
     "campaign-sweep": (("sweep",), campaign_sweep),
     "arm-change": (
