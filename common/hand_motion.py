@@ -18,8 +18,11 @@ The rules:
 * an untracked sample (the tracker's own prediction, or a glitch `HandFilter` replaced) measures
   nothing: the estimate is predicted to its time and its uncertainty grows;
 * the same position again within `hold_s` of its first sighting is a sample-and-hold repeat (a
-  source slower than its reader), not a new measurement; after `hold_s` it is one (a still hand
-  of a noiseless source);
+  source slower than its reader), not a new measurement; after `hold_s` every sample of it is
+  one: the hand is still and the source noiseless, and each sample says so again (one
+  measurement per `hold_s` would settle such a hand's σ as if it were sampled at 20 Hz, 0.24 m/s
+  against 0.12 at 250 Hz, and `whole_arm_v`, which takes a hand's closing speed as its estimate
+  plus σ, would back away from a hand that does not move);
 * a tracked sample farther from the prediction than `gate_sigma` standard deviations of the
   innovation is a glitch and is not fused: one bad sample cannot make a velocity;
   `gate_restart_n` of them in a row mean the hand is elsewhere, and the filter restarts there;
@@ -59,6 +62,7 @@ class HandMotionConfig:
     gate_sigma: float = 5.0  # innovations beyond this many σ (3-D) are glitches
     gate_restart_n: int = 5  # this many glitches in a row: the hand is elsewhere, restart there
     hold_s: float = 0.05  # a repeated position within this of its first sighting is a repeat
+    # (longer held, each sample of it is a measurement: a still hand)
     restart_gap_s: float = 0.25  # unseen longer than this: the next sighting restarts the filter
     # 1-σ of the velocity of a hand just (re)started and of one unseen beyond restart_gap_s:
     # ISO 13855's approach speed of a hand.
@@ -136,10 +140,11 @@ class HandMotion:
             self._start(t_s, p)
             return self.estimate(t_s)
         held = self._held
-        if held is not None and p == held[0] and t_s - held[1] < self.cfg.hold_s:
+        if held is None or p != held[0]:
+            self._held = (p, t_s)
+        elif t_s - held[1] < self.cfg.hold_s:
             self.repeats += 1
             return self.estimate(t_s)
-        self._held = (p, t_s)
         dt = t_s - self._t
         a, b, c, (px, py, pz), (vx, vy, vz) = *self._predicted(dt), self._v
         nx, ny, nz = p[0] - px, p[1] - py, p[2] - pz

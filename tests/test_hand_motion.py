@@ -74,12 +74,14 @@ def test_a_step_in_velocity_is_followed_within_the_lag(rng, speed_m_s):
         assert max(np.linalg.norm(e.v_cell_m_s) for e in before) < 1e-9
 
 
-def test_a_constant_acceleration_is_followed_at_most_15_ms_late():
+def test_a_constant_acceleration_is_followed_about_15_ms_late():
+    """From a hand still for 0.5 s (15.1 ms here; 14.9 when a noiseless still hand was measured
+    only every `hold_s`, which left its filter less sure of it)."""
     a = 20.0  # m/s², a hard reach: 0 to 2 m/s in 0.1 s
     ts = np.arange(0.0, 1.0, DT)
     est = run(HandMotion(), ts, lambda t: (0.5 * a * max(0.0, t - 0.5) ** 2, 0.0, 0.0))
     lag_s = max(a * max(0.0, e.t_s - 0.5) - e.v_cell_m_s[0] for e in est) / a
-    assert 0.005 < lag_s <= 0.015
+    assert 0.005 < lag_s <= 0.016
 
 
 def test_noise_in_gives_the_stated_noise_out_and_the_sigma_bounds_it(rng):
@@ -132,11 +134,17 @@ def test_sample_and_hold_repeats_are_not_taken_for_a_stop():
 
 
 def test_a_still_hand_of_a_noiseless_source_stays_known():
-    """The same position for ever is a measurement every `hold_s`: no dropout, no restart."""
+    """The same position for ever: a repeat for `hold_s`, then every sample a measurement (no
+    dropout, no restart), so its σ settles as a hand's measured at every sample does."""
     f = HandMotion()
     est = run(f, np.arange(0.0, 10.0, DT), lambda t: (0.1, 0.9, 0.4))
     assert all(e.v_cell_m_s == (0.0, 0.0, 0.0) for e in est) and f.restarts == 0
     assert max(e.unseen_s for e in est) < f.cfg.hold_s + DT
+    assert 0 < f.repeats < f.cfg.hold_s / DT + 1  # the first `hold_s` only
+    every = HandMotion(HandMotionConfig(hold_s=0.0))  # no repeats: every sample fused
+    ref = run(every, np.arange(0.0, 10.0, DT), lambda t: (0.1, 0.9, 0.4))
+    assert est[-1].v_sigma_m_s == pytest.approx(ref[-1].v_sigma_m_s, rel=1e-6)
+    assert est[-1].p_sigma_m == pytest.approx(ref[-1].p_sigma_m, rel=1e-6)
     early = [e for e in est if 1.0 <= e.t_s < 5.0]
     late = [e for e in est if e.t_s >= 5.0]
     for sigma in ("p_sigma_m", "v_sigma_m_s"):  # steady, not growing
