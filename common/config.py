@@ -91,7 +91,9 @@ class MovingHandsConfig:
     # Hand sample → arm acting: every hand is predicted forward by this before it is measured
     # against the arm. 45 ms is common/latency_budget.py's CB3 figure (39 ms on an e-Series).
     latency_s: float = 0.045
-    sigma_factor: float = 1.0  # a hand's closing speed is taken this many σ above its estimate
+    # The approach bound takes a hand this many σ of its predicted position nearer; the SSM
+    # layer (`measured`) takes its closing speed this many σ above its estimate.
+    sigma_factor: float = 1.0
     retreat_m_s: float = 0.05  # a point may be asked to back away from a closing hand this fast
 
     def __post_init__(self) -> None:

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from cobotgear.experiments.runner import TrackedHand, Tracking, run
 from common.config import METHODS, ControlConfig, SSMConfig
 from common.control import ssm, whole_arm
 from common.control.apf import Obstacle
@@ -14,7 +15,9 @@ from common.control.bands import Band
 from common.control.core import ControlCore, Goal, pairs_of
 from common.control.law import LawInput
 from common.control.laws import LAWS
-from common.control.moving import closing_speed_m_s, moving_hands, predicted
+from common.control.moving import closing_speed_m_s, margin_m, moving_hands, predicted
+from common.human import Keyframe, KeyframeHand
+from common.presets import TRI_A, TRI_B, Scenario, triangle_task
 from common.robot_model import UR10Model
 from tests.conftest import Q_MID
 
@@ -162,11 +165,49 @@ def test_no_point_closes_on_a_moving_hand_faster_than_the_bound(rng, model):
         limit = moving_hands(g, x, cfg)
         assert np.all(limit.A @ out.dq_rad_s <= limit.u + TOL_M_S)
         for pr, u in zip(g.pairs, limit.u):
-            c = closing_speed_m_s(pr, hand, cfg.hands.sigma_factor)
-            bound = whole_arm.approach_bound(pr.d_m, cfg)
+            c = closing_speed_m_s(pr, hand, 0.0)  # the estimate: σ is in the distance
+            bound = whole_arm.approach_bound(pr.d_m - margin_m(hand, cfg), cfg)
             assert u == pytest.approx(max(bound - c, -cfg.hands.retreat_m_s))
             held += u < 0.0
     assert held > 50 and braked < 600  # cases that ask for backing off, and some solved
+
+
+def test_a_still_hand_is_taken_nearer_by_its_uncertainty_never_as_closing(rng, model):
+    """A hand that does not move, with the σ the velocity filter settles at (0.12 m/s): the
+    bound is the whole-arm law's at the distance less √(σ_p² + (σ_v·L)²), never a demand to
+    back off (as a closing speed of 0.12 m/s it was, everywhere inside dAT)."""
+    cfg = ControlConfig(method="whole_arm_v")
+    margin = math.hypot(0.0015, 0.12 * cfg.hands.latency_s)
+    inside = 0
+    for _ in range(200):
+        q, dq, hand, goal = _case(rng, model)
+        hand = dataclasses.replace(hand, p_sigma_m=0.0015, v_sigma_m_s=0.12)
+        assert margin_m(hand, cfg) == pytest.approx(margin)
+        kin, x = _input(model, LAWS["whole_arm_v"], q, dq, [hand], goal, cfg)
+        g = whole_arm.Guarded.of(kin, [hand], x.pairs, x.bands, cfg)
+        limit = moving_hands(g, x, cfg)
+        assert np.all(limit.u >= 0.0)
+        for pr, u in zip(g.pairs, limit.u):
+            assert u == pytest.approx(whole_arm.approach_bound(pr.d_m - margin, cfg))
+            inside += pr.d_m < cfg.tree.d_at_m
+    assert inside > 20  # pairs inside dAT, where u(d) < 0.12 m/s
+
+
+def test_the_arm_goes_round_a_hand_held_still_on_its_path():
+    """Lock-step, through the tracker and the hand filter as the cell has them: a hand held
+    2 cm above the triangle's A–B side. The arm goes round it in avoidance and past it, with
+    no contact (with σ_v taken as a closing speed it stopped short of dAT and stayed)."""
+    hand = tuple((a + b) / 2 for a, b in zip(TRI_A, TRI_B))
+    hand = (hand[0], hand[1], hand[2] + 0.02)
+    still = KeyframeHand((Keyframe(0.0, hand), Keyframe(60.0, hand)))
+    scn = Scenario("held", triangle_task(), ControlConfig(method="whole_arm_v"), TRI_A, None, 8.0)
+    tr = run(scn, tracking=Tracking((TrackedHand(lambda: still),))).trace
+    past = [t for t, p in zip(tr.t_s, tr.p_tcp) if p[0] < hand[0] - 0.25]
+    assert past, f"the TCP got no further than x = {min(p[0] for p in tr.p_tcp):.3f} m"
+    before = tr.mode[: tr.t_s.index(past[0])]
+    assert {"avoid", "avoid_imminent"} & set(before), set(before)
+    assert not any(tr.in_contact)
+    assert min(tr.gt_distance_m) > 0.05
 
 
 # --- the comparison methods -----------------------------------------------------------------

@@ -8,16 +8,28 @@ common/latency_budget.py). So here
 
 * every hand is predicted forward by `hands.latency_s` along its velocity before it is measured
   against the arm (the tree's dRO included): the reaction time is in every distance;
-* the bound is on the closing speed, nᵀ(P q̇ − v_h) ≤ u(d): the hand's own speed toward the
-  point (its estimate plus `sigma_factor`·σ, never less than zero) is taken off the point's
-  budget, down to asking the point to back off at up to `retreat_m_s`. Where no command meets
-  that (a joint at its limit, several hands), the QP is infeasible: the arm brakes to zero at
-  the stop limits, and the law says why (`LawOutput.brake`).
+* the bound is on the closing speed, nᵀ(P q̇ − v_h) ≤ u(d): the hand's estimated speed toward
+  the point (never less than zero) is taken off the point's budget, down to asking the point to
+  back off at up to `retreat_m_s`. Where no command meets that (a joint at its limit, several
+  hands), the QP is infeasible: the arm brakes to zero at the stop limits, and the law says why
+  (`LawOutput.brake`);
+* the estimate's uncertainty is a distance, not a speed: each pair's distance in u(d) is taken
+  `sigma_factor` standard deviations of the predicted position nearer, σ = √(σ_p² + (σ_v·L)²)
+  with L the latency (`margin_m`). Why not σ_v added to the closing speed, as an upper bound of
+  it: a velocity filter's error does not last — within its time constant (tens of ms, about L)
+  the samples show the motion it missed — so what an error in v costs is where the hand is
+  when the arm acts, σ_v·L, not a speed for ever. Taken as a speed it never went away: the
+  velocity filter's σ_v of a hand that does not move settles at 0.12 m/s (its process noise,
+  common/hand_motion.py), more than u allows inside dAT (0.05 m/s), so the arm stopped short of
+  the zone in front of a still hand on its path, never entered avoidance, and stalled there
+  for good (tests/test_moving_ssm.py runs that hand). Taken as a distance it is 5–6 mm for a
+  tracked hand and 9 cm for one just seen again (σ_v is then the 2 m/s prior).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -41,20 +53,29 @@ def predicted(obstacles: Sequence[Obstacle], latency_s: float) -> list[Obstacle]
 
 
 def closing_speed_m_s(pair: Pair, ob: Obstacle, sigma_factor: float) -> float:
-    """How fast `ob` comes at the pair's closest point, m/s (≥ 0): −nᵀv_h, plus its σ."""
+    """How fast `ob` comes at the pair's closest point, m/s (≥ 0): −nᵀv_h, plus `sigma_factor`
+    times its σ (the SSM layer's v_h; the approach bound takes the estimate alone)."""
     n, v = pair.n_cell, ob.v_cell_m_s
     toward = -(n[0] * v[0] + n[1] * v[1] + n[2] * v[2])
     return max(0.0, toward + sigma_factor * ob.v_sigma_m_s)
 
 
+def margin_m(ob: Obstacle, cfg: ControlConfig) -> float:
+    """How much nearer than predicted the approach bound takes `ob`, m: `sigma_factor` σ of its
+    position after the latency, √(σ_p² + (σ_v·L)²) (see the module notes)."""
+    h = cfg.hands
+    return h.sigma_factor * math.hypot(ob.p_sigma_m, ob.v_sigma_m_s * h.latency_s)
+
+
 def moving_hands(g: whole_arm.Guarded, x: LawInput, cfg: ControlConfig) -> qp.ApproachLimit:
-    """nᵀP q̇ ≤ max(u(d) − closing speed, −retreat) for every guarded pair."""
+    """nᵀP q̇ ≤ max(u(d − margin) − closing speed, −retreat) for every guarded pair."""
     if not g.pairs:
         return qp.NO_APPROACH_LIMIT
     h = cfg.hands
-    u = whole_arm.approach_bounds([p.d_m for p in g.pairs], cfg)
+    margins = [margin_m(ob, cfg) for ob in x.obstacles]
+    u = whole_arm.approach_bounds([p.d_m - margins[j] for p, j in zip(g.pairs, g.owner)], cfg)
     rhs = [
-        max(b - closing_speed_m_s(pr, x.obstacles[j], h.sigma_factor), -h.retreat_m_s)
+        max(b - closing_speed_m_s(pr, x.obstacles[j], 0.0), -h.retreat_m_s)
         for b, pr, j in zip(u, g.pairs, g.owner)
     ]
     return qp.ApproachLimit(g.rows(), np.array(rhs))
@@ -74,4 +95,4 @@ class MovingHandsLaw(whole_arm.WholeArmLaw):
         return whole_arm.solve(model, x, cfg, moving_hands)
 
 
-__all__ = ["MovingHandsLaw", "closing_speed_m_s", "moving_hands", "predicted"]
+__all__ = ["MovingHandsLaw", "closing_speed_m_s", "margin_m", "moving_hands", "predicted"]
