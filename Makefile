@@ -3,7 +3,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 
 .PHONY: demo test lint experiments bench figures results results-experiments results-bench \
-	results-faults results-campaign results-campaign-default results-campaign-moving \
+	results-faults results-campaign results-campaign-default results-campaign-still \
 	results-sweep results-levers results-availability clean
 
 # The venv is (re)built whenever the dependency pins change.
@@ -50,7 +50,7 @@ figures: $(VENV)/.installed
 # take ~11 min and the pipeline ~3 min of a live cell each (run on an otherwise idle machine),
 # the campaign ~25 min and the sweep ~15 min.
 results: results-experiments results-bench results-levers results-availability results-faults \
-	results-campaign results-campaign-default results-campaign-moving results-sweep
+	results-campaign results-campaign-default results-campaign-still results-sweep
 	$(MAKE) figures
 
 results-experiments: experiments
@@ -77,25 +77,26 @@ results-faults: $(VENV)/.installed
 	mkdir -p results
 	cp out/faults/faults.json results/faults.json
 
-# 100 randomised scenarios of every method (docs/campaign.md), ~25 min on two cores; lock-step,
+# 100 randomised scenarios of every method (docs/campaign.md), ~10 min on two cores; lock-step,
 # so the figures do not depend on the machine (only the wall time does).
 results-campaign: $(VENV)/.installed
 	$(BIN)/cobotgear campaign --n 100 --method all --seed 2026 --out out/campaign --no-progress
 	mkdir -p results/campaign
 	cp out/campaign/summary.json out/campaign/summary.md results/campaign/
 
-# The default method alone, 1000 scenarios on a seed of its own (~20 min on two cores)
+# The default method alone, 1000 scenarios on a seed of its own (~12 min on two cores)
 results-campaign-default: $(VENV)/.installed
 	$(BIN)/cobotgear campaign --n 1000 --seed 2027 --out out/campaign-default --no-progress
 	mkdir -p results/campaign-default
 	cp out/campaign-default/summary.json out/campaign-default/summary.md results/campaign-default/
 
-# The whole-arm law with the hands' velocities over the default's 1000 scenarios (~12 min)
-results-campaign-moving: $(VENV)/.installed
-	$(BIN)/cobotgear campaign --n 1000 --seed 2027 --method whole_arm_v --out out/campaign-v2027 \
+# The whole-arm law that takes the hands as still (the default until whole_arm_v) over the
+# default's 1000 scenarios (~13 min)
+results-campaign-still: $(VENV)/.installed
+	$(BIN)/cobotgear campaign --n 1000 --seed 2027 --method whole_arm --out out/campaign-still \
 		--no-progress
-	mkdir -p results/campaign-moving
-	cp out/campaign-v2027/summary.json out/campaign-v2027/summary.md results/campaign-moving/
+	mkdir -p results/campaign-still
+	cp out/campaign-still/summary.json out/campaign-still/summary.md results/campaign-still/
 
 # Each performance lever in the pipeline's 1x1 case, with it and without (~10 min)
 results-levers: $(VENV)/.installed

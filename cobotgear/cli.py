@@ -9,7 +9,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from common.config import METHODS
+from common.config import METHODS, ControlConfig
 
 
 def _experiment(args: argparse.Namespace) -> int:
@@ -183,7 +183,6 @@ def _faults(args: argparse.Namespace) -> int:
 
 
 def _tree(args: argparse.Namespace) -> int:
-    from common.config import ControlConfig
     from common.control.tree import build_tree
 
     print(build_tree(ControlConfig()).render())
@@ -211,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--method",
         choices=METHODS,
         default=None,
-        help="control law for every run (default: ControlConfig's, whole_arm); "
+        help=f"control law for every run (default: ControlConfig's, {ControlConfig().method}); "
         "forearm always runs both",
     )
     e.add_argument(

@@ -88,9 +88,9 @@ RESULTS: dict[str, tuple[str, str, tuple[str, ...]]] = {
         "make results-campaign",
         ("methods", "campaign", "default_method"),
     ),
-    "campaign_moving": (
-        "results/campaign-moving/summary.json",
-        "make results-campaign-moving",
+    "campaign_still": (
+        "results/campaign-still/summary.json",
+        "make results-campaign-still",
         ("campaign", "methods", "default_method"),
     ),
 }
@@ -767,7 +767,8 @@ def _caused(summary: dict) -> str:
 def campaign_default_brief(summary: dict, other: dict) -> str:
     """One sentence for the README: the default method's own campaign, and `other` (another
     method's) when it ran the same scenarios."""
-    method, a = summary["default_method"], summary["methods"][summary["default_method"]]["all"]
+    method = _method_of(summary)
+    a = summary["methods"][method]["all"]
     same = (other["campaign"]["seed"], other["campaign"]["n_per_method"]) == (
         summary["campaign"]["seed"],
         summary["campaign"]["n_per_method"],
@@ -815,8 +816,8 @@ BLOCKS: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
     "bench-levers": (("levers",), bench_levers),
     "bench-availability": (("availability", "availability_realtime"), bench_availability),
     "campaign-default": (("campaign_default",), campaign_default),
-    "campaign-default-brief": (("campaign_default", "campaign_moving"), campaign_default_brief),
-    "campaign-moving": (("campaign_moving",), campaign_default),
+    "campaign-default-brief": (("campaign_default", "campaign_still"), campaign_default_brief),
+    "campaign-still": (("campaign_still",), campaign_default),
     "campaign-families": (("campaign",), campaign_families),
     "campaign-sweep": (("sweep",), campaign_sweep),
     "arm-change": (

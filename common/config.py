@@ -322,7 +322,7 @@ class ControlConfig:
     with the whole-arm methods from the hand's centre to the nearest moving link's collision hull.
     """
 
-    method: str = "whole_arm"  # one of METHODS (common/control/laws.py)
+    method: str = "whole_arm_v"  # one of METHODS (common/control/laws.py)
     dt_s: float = 0.002  # control period of the lock-step runner (and the default step)
     tree: TreeConfig = field(default_factory=TreeConfig)
     task: TaskConfig = field(default_factory=TaskConfig)

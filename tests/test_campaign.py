@@ -123,9 +123,11 @@ def test_every_family_draws_its_task_in_the_workspace_tool_down():
 
 
 def _hold_forearm(hand):
-    """The arm holding its TCP still (the forearm case's pose), a hand `hand` coming at it."""
+    """The arm holding its TCP still (the forearm case's pose), a hand `hand` coming at it: the
+    still-hands law, which holds the arm as a hand comes (`whole_arm_v` backs it off)."""
     hold = Task("hold", (Waypoint(FOREARM_TCP, 30.0, label="hold"),))
-    scn = Scenario("still arm", hold, ControlConfig(), FOREARM_TCP, None, 5.0, {}, FOREARM_Q)
+    control = ControlConfig(method="whole_arm")
+    scn = Scenario("still arm", hold, control, FOREARM_TCP, None, 5.0, {}, FOREARM_Q)
     model = arm_model()
     tracking = Tracking((TrackedHand(lambda: hand),))
     return scenario_metrics(

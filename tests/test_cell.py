@@ -217,8 +217,11 @@ class TestIdleRobot:
             )
         assert modes and all(m.mode == "freedrive" for m in modes), Counter(m.mode for m in modes)
         # (a latched free-drive holds through a late hand sample on a loaded host, reported
-        # with no distance: only the distances reported are checked, and most must be)
-        reported = [m.d_ro for _, m in c.modes[R].between(t + S // 10, t + S)]
+        # with no distance: only the distances reported are checked, and most must be; and from
+        # 250 ms on: the hand jumped 10 cm in one sample, which the velocity filter takes for a
+        # motion away for ~0.1 s, and the law measures a hand where it will be after the
+        # latency, so the distances just after the jump lie beyond dDCT)
+        reported = [m.d_ro for _, m in c.modes[R].between(t + S // 4, t + S)]
         settled = [d for d in reported if d is not None]
         assert len(settled) >= len(reported) // 2, reported[-3:]
         assert all(CFG.tree.d_act_m < d <= CFG.tree.d_dct_m for d in settled), settled[-3:]

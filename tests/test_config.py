@@ -101,7 +101,7 @@ def test_paper_defaults_and_presets():
     )
     assert ControlConfig.calibration().tree.d_act_m == 0.05
     assert ControlConfig.evaluation().tree.d_act_m == 0.10
-    assert cfg.method == "whole_arm"
+    assert cfg.method == "whole_arm_v"
 
 
 def test_toml_tables_load_and_unknown_keys_are_named(tmp_path):

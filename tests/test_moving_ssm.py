@@ -142,7 +142,7 @@ def test_a_hand_is_measured_where_it_will_be_after_the_latency(model):
     (moved,) = predicted([ob], cfg.hands.latency_s)
     assert moved.p_cell_m == pytest.approx((0.3, 0.5 - 2.0 * cfg.hands.latency_s, 0.5))
     kin = model.kinematics(Q_MID, np.zeros(6))
-    (now,) = pairs_of(model, kin, [ob], ControlConfig())
+    (now,) = pairs_of(model, kin, [ob], ControlConfig(method="whole_arm"))
     (later,) = pairs_of(model, kin, [ob], cfg)
     assert later[0].d_m != now[0].d_m
 

@@ -120,7 +120,7 @@ def _core_at(q=Q_MID, cfg=CFG):
     return core, core.model.kinematics(q, np.zeros(6)).p_cell_tcp
 
 
-@pytest.mark.parametrize("cfg", [PAPER, CFG], ids=["paper", "whole_arm"])
+@pytest.mark.parametrize("cfg", [PAPER, CFG], ids=["paper", "default"])
 def test_supervisor_uses_the_nearest_of_many_hands(cfg):
     core, p = _core_at(cfg=cfg)
     hands = [
@@ -182,7 +182,7 @@ def test_whole_arm_controller_bends_away_from_a_hand_on_the_path():
     "fault, hand_dx, expected",
     [(None, 0.05, Mode.FREEDRIVE), ("hand0 stale", 0.5, Mode.PROTECTIVE_STOP)],
 )
-@pytest.mark.parametrize("cfg", [PAPER, CFG], ids=["paper", "whole_arm"])
+@pytest.mark.parametrize("cfg", [PAPER, CFG], ids=["paper", "default"])
 def test_freedrive_and_protective_stop_command_zero(fault, hand_dx, expected, cfg):
     core, p = _core_at(cfg=cfg)
     hand = Obstacle("hand0", tuple(p + [hand_dx, 0, 0]))
@@ -193,7 +193,7 @@ def test_freedrive_and_protective_stop_command_zero(fault, hand_dx, expected, cf
     assert not cmd.dq_rad_s.any()
 
 
-@pytest.mark.parametrize("cfg", [PAPER, CFG], ids=["paper", "whole_arm"])
+@pytest.mark.parametrize("cfg", [PAPER, CFG], ids=["paper", "default"])
 def test_controller_stops_on_a_hand_inside_dact_before_the_supervisor_says_so(cfg):
     model = UR10Model()
     core = ControlCore(cfg, model)
