@@ -29,6 +29,7 @@ from common import messages as msg
 from common.cell import CellConfig, service_config, with_table_values, write_cell
 from common.config import check_range
 from services.controller.service import ControllerConfig
+from services.runtime.lifecycle import PARENT_ENV
 from services.runtime.scheduling import REALTIME_ENV, SINGLE_THREADED, apply_realtime
 from services.runtime.session import ZenohConfig, open_session
 
@@ -470,6 +471,7 @@ class Cell:
             # scheduling, though the launcher runs real-time. Every process of a cell that asks
             # starts without worker pools: it runs under the launcher's policy until its Node.
             env = {**base, REALTIME_ENV: str(scheduling.priority(proc.kind))}
+            env[PARENT_ENV] = str(os.getpid())  # a launcher killed outright: they stop too
             if scheduling.realtime_priority:
                 env.update(SINGLE_THREADED)
             # Own session: a Ctrl-C on the terminal reaches the launcher only, which then stops

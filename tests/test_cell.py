@@ -454,3 +454,27 @@ class TestTwoRobotsThreeHands:
         _assert_clean_exit(
             cell, {"sim-sim0", "robot_io-robot0", "robot_io-robot1", "supervisor-0", "controller-0"}
         )
+
+
+def test_the_services_stop_when_their_launcher_is_killed_outright(tmp_path):
+    """SIGKILL (an OOM kill, a test run ended with pkill) gives the launcher no chance to stop
+    its services: each sees its parent gone and stops itself, cleanly."""
+    cell = CellProcess(tmp_path / "cell", "--task", "idle")
+    try:
+        services = list(cell.services)
+        assert len(services) >= 4, services
+        cell.proc.kill()
+        cell.proc.wait()
+        t0 = time.monotonic()
+        while cell.services_running() and time.monotonic() - t0 < 10.0:
+            time.sleep(0.05)
+        left = cell.services_running()
+    finally:
+        cell.stop()
+    assert not left, f"{len(left)} of {len(services)} services still running 10 s on"
+    logs = sorted((tmp_path / "cell" / "logs").glob("*.log"))
+    assert len(logs) == len(services)
+    for path in logs:
+        text = path.read_text()
+        assert f"(pid {cell.proc.pid}) is gone: stopping" in text, (path.name, text[-500:])
+        assert "shutdown took longer" not in text, (path.name, text[-500:])

@@ -6,6 +6,7 @@ real SIGINT or SIGTERM from this test.
 
 from __future__ import annotations
 
+import os
 import random
 import signal
 import subprocess
@@ -133,3 +134,75 @@ def test_a_forked_childs_signal_ends_the_child_and_not_its_parent():
     rc, out, err = _finish(proc, 15.0)
     assert rc == 0 and "shutdown took longer" not in err, (rc, out, err)
     assert "child ended by its SIGTERM" in out and "parent running on" in out, (out, err)
+
+
+# A service started with the parent's pid in `PARENT_ENV` (as the launcher starts every one), by
+# a parent that is then killed outright: it stops itself, cleanly, as on SIGTERM.
+ORPHAN_PARENT = """
+    import os, subprocess, sys, time
+    from services.runtime.lifecycle import PARENT_ENV
+    child = subprocess.Popen(
+        [sys.executable, "-c", sys.argv[1]],
+        stdout=open(sys.argv[2], "w"), stderr=subprocess.STDOUT,
+        env={**os.environ, PARENT_ENV: str(os.getpid())},
+    )
+    print(child.pid, flush=True)
+    time.sleep(60.0)
+"""
+ORPHAN_CHILD = """
+import os, time
+from services.runtime.lifecycle import PARENT_ENV, stop_on_signals
+stop = stop_on_signals(1.0)
+print("ready", PARENT_ENV in os.environ, flush=True)
+while not stop.wait(0.01):
+    pass
+print("stopped cleanly", flush=True)
+"""
+
+
+def _gone(pid: int) -> bool:
+    """The process has exited (reaped, or a zombie no one has reaped yet)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return True
+    return state in ("Z", "X")
+
+
+def _wait_for(test, timeout_s: float) -> float:
+    t0 = time.monotonic()
+    while not test():
+        assert time.monotonic() - t0 < timeout_s, f"not within {timeout_s} s"
+        time.sleep(0.02)
+    return time.monotonic() - t0
+
+
+def test_a_process_whose_parent_is_killed_outright_stops_itself_cleanly(tmp_path):
+    log = tmp_path / "child.log"
+    parent = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(ORPHAN_PARENT), ORPHAN_CHILD, str(log)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    child = None
+    try:
+        assert parent.stdout is not None
+        child = int(parent.stdout.readline())
+        _wait_for(lambda: "ready" in log.read_text(), 30.0)
+        # the variable is its own, not handed on to what it starts
+        assert log.read_text().startswith("ready False"), log.read_text()
+        time.sleep(1.0)  # with its parent there it runs on
+        assert not _gone(child), log.read_text()
+        parent.kill()
+        parent.wait()
+        took = _wait_for(lambda: _gone(child), 5.0)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        if child is not None and not _gone(child):  # never left running, whatever failed
+            os.kill(child, signal.SIGKILL)
+    text = log.read_text()
+    assert f"(pid {parent.pid}) is gone: stopping" in text and "stopped cleanly" in text, text
+    assert "shutdown took longer" not in text, text
+    assert took < 1.0, took  # one poll (0.2 s) and the stop

@@ -18,6 +18,7 @@ from cobotgear.faults.config import SIM_ID, S
 from cobotgear.helper_process import client_session
 from common import keys
 from common import messages as msg
+from services.runtime.lifecycle import PARENT_ENV
 
 
 def _proc_state(pid: int) -> str | None:
@@ -75,7 +76,8 @@ class LiveCell:
             stderr=subprocess.STDOUT,
             text=True,
             start_new_session=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            # the cell stops should this harness be killed (services.runtime.lifecycle)
+            env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())},
         )
         self.exit_ns: int | None = None
         self._up = threading.Event()

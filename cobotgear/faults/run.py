@@ -89,6 +89,16 @@ class Run:
             time.sleep(0.005)
         self.notes.append(f"no {what} within {timeout_s:g} s")
 
+    def wait_moving(self, timeout_s: float) -> None:
+        """Wait until the arm moves (some |dq| ≥ moving_rad_s), noting it if it does not."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            j = self.rec.latest("joints")
+            if j is not None and max(map(abs, j.dq)) >= self.cfg.moving_rad_s:
+                return
+            time.sleep(0.005)
+        self.notes.append(f"the arm not moving within {timeout_s:g} s")
+
     def place_hand(self, p: Sequence[float] | np.ndarray) -> None:
         """The real hand is at `p` from now on (the FakeTracker publishes it there)."""
         assert self.tracker is not None, "place_hand needs tracker='fake'"

@@ -75,7 +75,10 @@ def _place_hand(r: Run, where: str) -> None:
              wait for the supervisor's free-drive.
     ahead:   on the triangle 0.3 m ahead of the TCP along its path, at the TCP's height, come
              to at GLIDE_M_S as a hand moves (a hand that jumps there is implausible tracking,
-             a protective stop before the fault, and the case's premise of a moving arm fails).
+             a protective stop before the fault, and the case's premise of a moving arm fails),
+             then wait until the arm moves again: the default law, which sees the hands'
+             velocities, holds the arm for a hand that comes at it that fast, and a fault on an
+             arm still held is not measured.
     """
     tcp = r.tcp()
     if where.startswith("beside"):
@@ -88,6 +91,7 @@ def _place_hand(r: Run, where: str) -> None:
         r.wait_mode(lambda m: m.mode == "freedrive", 5.0, "free-drive")
     elif where == "ahead":
         _glide(r, lambda: ahead_on_path(r.tcp(), TRIANGLE, 0.3))
+        r.wait_moving(3.0)
     else:
         raise ValueError(f"unknown hand placement {where!r}")
     r.wait(0.3)

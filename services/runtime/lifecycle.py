@@ -18,6 +18,11 @@ GC_ENV = "COBOTGEAR_GC"  # the collector's policy once a service is up: see `set
 GC_POLICIES = ("python", "freeze")
 GC_DEFAULT = "freeze"  # measured and kept in `cobotgear bench levers` (docs/performance.md)
 SHUTDOWN_GRACE_S = 1.5  # after SIGINT/SIGTERM a service has this long to stop, then it exits
+# Set by whatever starts a cell's processes (the launcher, a test's or the fault harness's cell):
+# the pid of that parent. Once it is no longer this process's parent, the process stops as on
+# SIGTERM (see `watch_parent`).
+PARENT_ENV = "COBOTGEAR_PARENT_PID"
+PARENT_POLL_S = 0.2
 LAST_WORDS_S = 0.05  # how long a service waits after its last puts before its session closes
 
 
@@ -117,6 +122,40 @@ def _watch_signals() -> None:
     threading.Thread(
         target=_stop_on_first_signal, args=(read_fd,), name="stop-on-signals", daemon=True
     ).start()
+    watch_parent()
+
+
+def watch_parent() -> None:
+    """Stop this process, as SIGTERM would, once the parent named by `PARENT_ENV` has gone.
+
+    A launcher stops its services in order on SIGINT or SIGTERM; killed outright (SIGKILL, an
+    OOM kill, a test run ended with `pkill`) it stopped none of them, and a whole cell went on
+    running with no one to stop it: six services for two hours here, half a core, holding their
+    ports. A process started with `PARENT_ENV` checks every `PARENT_POLL_S` that the pid is still
+    its parent (an orphan is adopted by init or a subreaper) and, once it is not, says so and
+    sends itself SIGTERM: the same clean stop, robot at zero and last words, and the same grace.
+    The variable is taken out of this process's environment, so what it starts in turn does not
+    take this process's parent for its own. Not set (compose, systemd, a service started by
+    hand): nothing is watched."""
+    text = os.environ.pop(PARENT_ENV, None)
+    if text is None:
+        return
+    try:
+        pid = int(text)
+    except ValueError:
+        print(f"{PARENT_ENV}={text!r} is not a pid: the parent is not watched", file=sys.stderr)
+        return
+    threading.Thread(
+        target=_stop_once_orphaned, args=(pid,), name="watch-parent", daemon=True
+    ).start()
+
+
+def _stop_once_orphaned(pid: int) -> None:
+    while os.getppid() == pid:
+        time.sleep(PARENT_POLL_S)
+    print(f"the process that started this one (pid {pid}) is gone: stopping", file=sys.stderr,
+          flush=True)  # fmt: skip
+    os.kill(os.getpid(), signal.SIGTERM)
 
 
 def _forget_signals_in_child() -> None:

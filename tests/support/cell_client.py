@@ -25,6 +25,7 @@ import msgpack
 from cobotgear.helper_process import HelperProcess, client_session, serve
 from common import keys
 from common import messages as msg
+from services.runtime.lifecycle import PARENT_ENV
 from services.runtime.session import ZenohConfig, open_session
 from tests.support.cells import cell_file
 from tests.support.net import free_endpoint
@@ -104,7 +105,8 @@ class CellProcess:
             stderr=subprocess.STDOUT,
             text=True,
             start_new_session=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            # a test run killed outright takes its cell with it (services.runtime.lifecycle)
+            env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())},
         )
         self._up = threading.Event()
         self._reader = threading.Thread(target=self._read, daemon=True)
