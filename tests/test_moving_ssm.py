@@ -12,11 +12,18 @@ from common.config import METHODS, ControlConfig, SSMConfig
 from common.control import ssm, whole_arm
 from common.control.apf import Obstacle
 from common.control.bands import Band
-from common.control.core import ControlCore, Goal, pairs_of
+from common.control.core import ControlCore, Goal, Supervisor, pairs_of
 from common.control.law import LawInput
 from common.control.laws import LAWS
-from common.control.moving import closing_speed_m_s, margin_m, moving_hands, predicted
+from common.control.moving import (
+    closing_speed_m_s,
+    margin_m,
+    moving_hands,
+    predicted,
+    stop_time_s,
+)
 from common.human import Keyframe, KeyframeHand
+from common.modes import Mode
 from common.presets import TRI_A, TRI_B, Scenario, triangle_task
 from common.robot_model import UR10Model
 from tests.conftest import Q_MID
@@ -208,6 +215,49 @@ def test_the_arm_goes_round_a_hand_held_still_on_its_path():
     assert {"avoid", "avoid_imminent"} & set(before), set(before)
     assert not any(tr.in_contact)
     assert min(tr.gt_distance_m) > 0.05
+
+
+def _hand_below(model, kin, cfg, gap_m, v_up_m_s):
+    """A hand straight below the TCP, closing at `v_up_m_s`, placed so that its dRO, as `cfg`'s
+    law measures it (predicted forward), is dACT + `gap_m`."""
+    tcp = np.array(kin.p_cell_tcp)
+    lo, hi = 0.0, 0.6
+    for _ in range(40):  # bisect the depth below the TCP
+        depth = 0.5 * (lo + hi)
+        ob = Obstacle("hand0", tuple(tcp - (0.0, 0.0, depth)), v_cell_m_s=(0.0, 0.0, v_up_m_s))
+        d = pairs_of(model, kin, [ob], cfg)[0][0].d_m
+        lo, hi = (depth, hi) if d < cfg.tree.d_act_m + gap_m else (lo, depth)
+    return ob, d
+
+
+def test_free_drive_begins_where_a_closing_hand_will_be_once_the_arm_stands_still(model):
+    """dRO 3 cm outside dACT, the hand closing at 1 m/s, the arm's base joint at 0.4 rad/s: it
+    needs 0.11 s to stand still, in which the hand closes 11 cm, so free-drive begins now. Not
+    for an arm at rest (0.014 s: 1.4 cm), a still hand, or the still-hands law."""
+    moving, still = np.array([0.4, 0, 0, 0, 0, 0.0]), np.zeros(6)
+    cfg = ControlConfig()
+    assert cfg.method == "whole_arm_v"
+    t = (
+        cfg.arm.lag_s
+        + 0.4 / cfg.arm.a_stop_rad_s2[0]
+        + cfg.arm.a_stop_rad_s2[0] / cfg.arm.j_stop_rad_s3[0]
+    )
+    assert stop_time_s(model.kinematics(Q_MID, moving), cfg) == pytest.approx(t)
+    cases = (
+        ("whole_arm_v", moving, 1.0, True),
+        ("whole_arm_v", still, 1.0, False),
+        ("whole_arm_v", moving, 0.0, False),
+        ("whole_arm_v", moving, -1.0, False),  # moving away
+        ("whole_arm_v_ssm", moving, 1.0, True),
+        ("whole_arm", moving, 1.0, False),
+    )
+    for method, dq, v, freedrive in cases:
+        c = ControlConfig(method=method)
+        kin = model.kinematics(Q_MID, dq)
+        hand, d = _hand_below(model, kin, c, 0.03, v)
+        assert d == pytest.approx(c.tree.d_act_m + 0.03, abs=1e-4)
+        decision = Supervisor(c, model).tick(kin, None, [hand])
+        assert (decision.mode is Mode.FREEDRIVE) is freedrive, (method, dq[0], v, decision)
 
 
 # --- the comparison methods -----------------------------------------------------------------

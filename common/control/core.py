@@ -197,7 +197,12 @@ class Supervisor:
                 self._clear_s = self._clear_s + dt if d > cfg.tree.d_dct_m else 0.0
                 if self._clear_s >= cfg.tree.freedrive_release_s and d > cfg.tree.d_dct_m:
                     self.latched = False
-            if not self.latched and d < cfg.tree.d_act_m:
+            if (
+                not self.latched
+                and ob is not None
+                and pr is not None
+                and law_for(cfg).entry_distance_m(d, ob, pr, kin, cfg) < cfg.tree.d_act_m
+            ):
                 self.latched, self._clear_s = True, 0.0
         else:
             # Stale or invalid data says nothing about the hand: the latch and the bands stay,

@@ -88,6 +88,14 @@ class Law(Protocol):
         position controller's TCP velocity (eq. 2, clamped)."""
         ...
 
+    def entry_distance_m(
+        self, d_m: float, ob: Obstacle, pair: Pair, kin: Kinematics, cfg: ControlConfig
+    ) -> float:
+        """The distance the tree's free-drive entry (dRO < dACT) judges for the nearest hand
+        `ob` at dRO `d_m` (its nearest pair `pair`): `d_m` itself for a law that takes the hands
+        as still."""
+        ...
+
     def solve(self, model: UR10Model, x: LawInput, cfg: ControlConfig) -> LawOutput:
         """The joint velocities of one step."""
         ...

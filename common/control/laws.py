@@ -1,11 +1,11 @@
 """Every control law by name: the one lookup that `ControlConfig.method` goes through.
 
-whole_arm        every link guarded, one QP, hands taken as still (the default)
+whole_arm        every link guarded, one QP, hands taken as still
 paper            the paper's TCP law, eqs. (1)–(16)
 apf_radial       the paper's law with radial repulsion only (a classic APF)
 stop_at_dat      position control, braked to zero while a hand is within dAT
 ssm              position control slowed by ISO/TS 15066 speed and separation monitoring
-whole_arm_v      the whole-arm law with the hands' velocities (common/control/moving.py)
+whole_arm_v      the whole-arm law with the hands' velocities (common/control/moving.py; the default)
 whole_arm_v_ssm  that, inside the speed and separation monitor
 """
 

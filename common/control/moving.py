@@ -13,6 +13,8 @@ common/latency_budget.py). So here
   back off at up to `retreat_m_s`. Where no command meets that (a joint at its limit, several
   hands), the QP is infeasible: the arm brakes to zero at the stop limits, and the law says why
   (`LawOutput.brake`);
+* free-drive begins where a closing hand will be once the arm stands still
+  (`entry_distance_m`): dRO less the hand's closing speed times the arm's stopping time;
 * the estimate's uncertainty is a distance, not a speed: each pair's distance in u(d) is taken
   `sigma_factor` standard deviations of the predicted position nearer, σ = √(σ_p² + (σ_v·L)²)
   with L the latency (`margin_m`). Why not σ_v added to the closing speed, as an upper bound of
@@ -67,6 +69,35 @@ def margin_m(ob: Obstacle, cfg: ControlConfig) -> float:
     return h.sigma_factor * math.hypot(ob.p_sigma_m, ob.v_sigma_m_s * h.latency_s)
 
 
+def stop_time_s(kin: Kinematics, cfg: ControlConfig) -> float:
+    """How long the arm takes to stand still from its joint velocities, s: the command-to-motion
+    lag, then each joint braked at its stop limit, the jerk limit's ramp included (the
+    shaper's stop, `[robot.arm]`); the slowest joint's."""
+    arm = cfg.arm
+    return arm.lag_s + max(
+        abs(float(w)) / a + a / j
+        for w, a, j in zip(kin.dq_rad_s, arm.a_stop_rad_s2, arm.j_stop_rad_s3)
+    )
+
+
+def entry_distance_m(
+    d_m: float, ob: Obstacle, pair: Pair, kin: Kinematics, cfg: ControlConfig
+) -> float:
+    """Where a closing hand will be, as dRO, once the arm stands still: `d_m` less its closing
+    speed (estimate) times the arm's `stop_time_s`.
+
+    Free-drive begins only once the arm stands still (robot_io holds it under servo, braking,
+    until then), and a contact with an arm still braking under servo is one the robot caused.
+    Judged on dRO alone, a hand that reached dACT at 1.1–1.4 m/s found the arm 80–112 ms later
+    still braking from 0.35–0.48 rad/s (three of the four robot-caused contacts in seed 2027's
+    1000 scenarios, docs/campaign.md). Judged where the hand will be when the arm can give way,
+    free-drive starts that much sooner for a hand that closes fast, and no sooner for one
+    that does not (a still hand, or one moving away: `d_m` itself).
+    """
+    c = closing_speed_m_s(pair, ob, 0.0)
+    return d_m if c == 0.0 else d_m - c * stop_time_s(kin, cfg)
+
+
 def moving_hands(g: whole_arm.Guarded, x: LawInput, cfg: ControlConfig) -> qp.ApproachLimit:
     """nᵀP q̇ ≤ max(u(d − margin) − closing speed, −retreat) for every guarded pair."""
     if not g.pairs:
@@ -91,8 +122,21 @@ class MovingHandsLaw(whole_arm.WholeArmLaw):
     ) -> list[tuple[Pair, ...]]:
         return super().pairs(model, kin, predicted(obstacles, cfg.hands.latency_s), cfg)
 
+    def entry_distance_m(
+        self, d_m: float, ob: Obstacle, pair: Pair, kin: Kinematics, cfg: ControlConfig
+    ) -> float:
+        return entry_distance_m(d_m, ob, pair, kin, cfg)
+
     def solve(self, model: UR10Model, x: LawInput, cfg: ControlConfig) -> LawOutput:
         return whole_arm.solve(model, x, cfg, moving_hands)
 
 
-__all__ = ["MovingHandsLaw", "closing_speed_m_s", "margin_m", "moving_hands", "predicted"]
+__all__ = [
+    "MovingHandsLaw",
+    "closing_speed_m_s",
+    "entry_distance_m",
+    "margin_m",
+    "moving_hands",
+    "predicted",
+    "stop_time_s",
+]

@@ -69,6 +69,11 @@ class PaperLaw:
             apf.obstacle_angle_rad(h, sub(obstacles[j].p_cell_m, pairs[j][0].p_cell)) for j in near
         ]
 
+    def entry_distance_m(
+        self, d_m: float, ob: Obstacle, pair: Pair, kin: Kinematics, cfg: ControlConfig
+    ) -> float:
+        return d_m
+
     def solve(self, model: UR10Model, x: LawInput, cfg: ControlConfig) -> LawOutput:
         kin = x.kin
         p_tcp, v_tcp = vec(kin.p_cell_tcp), vec(kin.v_cell_tcp)

@@ -127,6 +127,11 @@ class SSMLayer:
     ) -> list[float]:
         return self.inner.angles(kin, v_pc, obstacles, pairs, near, cfg)
 
+    def entry_distance_m(
+        self, d_m: float, ob: Obstacle, pair: Pair, kin: Kinematics, cfg: ControlConfig
+    ) -> float:
+        return self.inner.entry_distance_m(d_m, ob, pair, kin, cfg)
+
     def solve(self, model: UR10Model, x: LawInput, cfg: ControlConfig) -> LawOutput:
         out = self.inner.solve(model, x, cfg)
         limit = caps(model, x.kin, x.obstacles, cfg)

@@ -437,6 +437,11 @@ class WholeArmLaw:
             for pr, h in zip(first, (P @ dq_ref).tolist())
         ]
 
+    def entry_distance_m(
+        self, d_m: float, ob: Obstacle, pair: Pair, kin: Kinematics, cfg: ControlConfig
+    ) -> float:
+        return d_m
+
     def solve(self, model: UR10Model, x: LawInput, cfg: ControlConfig) -> LawOutput:
         return solve(model, x, cfg)
 
