@@ -3,8 +3,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 
 .PHONY: demo test lint experiments bench figures results results-experiments results-bench \
-	results-faults results-campaign results-campaign-default results-campaign-still \
-	results-sweep results-levers results-availability clean
+	results-faults results-campaign results-campaign-default results-campaign-heldout \
+	results-campaign-still results-sweep results-levers results-availability clean
 
 # The venv is (re)built whenever the dependency pins change.
 $(VENV)/.installed: pyproject.toml constraints.txt
@@ -47,10 +47,11 @@ figures: $(VENV)/.installed
 
 # The figures from scratch: rerun every command that measures, keep its JSON in results/ (each
 # carries its commit, machine, date and command), then render the docs from them. The faults
-# take ~11 min and the pipeline ~3 min of a live cell each (run on an otherwise idle machine),
-# the campaign ~25 min and the sweep ~15 min.
+# take ~6 min and the pipeline ~3 min of a live cell each (run on an otherwise idle machine),
+# the four campaigns ~45 min and the sweep ~15 min.
 results: results-experiments results-bench results-levers results-availability results-faults \
-	results-campaign results-campaign-default results-campaign-still results-sweep
+	results-campaign results-campaign-default results-campaign-heldout results-campaign-still \
+	results-sweep
 	$(MAKE) figures
 
 results-experiments: experiments
@@ -89,6 +90,13 @@ results-campaign-default: $(VENV)/.installed
 	$(BIN)/cobotgear campaign --n 1000 --seed 2027 --out out/campaign-default --no-progress
 	mkdir -p results/campaign-default
 	cp out/campaign-default/summary.json out/campaign-default/summary.md results/campaign-default/
+
+# The default method on a seed no change was made on (the free-drive entry's change was made on
+# seed 2027's contacts), ~12 min
+results-campaign-heldout: $(VENV)/.installed
+	$(BIN)/cobotgear campaign --n 1000 --seed 2028 --out out/campaign-heldout --no-progress
+	mkdir -p results/campaign-heldout
+	cp out/campaign-heldout/summary.json out/campaign-heldout/summary.md results/campaign-heldout/
 
 # The whole-arm law that takes the hands as still (the default until whole_arm_v) over the
 # default's 1000 scenarios (~13 min)

@@ -88,6 +88,11 @@ RESULTS: dict[str, tuple[str, str, tuple[str, ...]]] = {
         "make results-campaign",
         ("methods", "campaign", "default_method"),
     ),
+    "campaign_heldout": (
+        "results/campaign-heldout/summary.json",
+        "make results-campaign-heldout",
+        ("campaign", "methods", "default_method"),
+    ),
     "campaign_still": (
         "results/campaign-still/summary.json",
         "make results-campaign-still",
@@ -818,6 +823,7 @@ BLOCKS: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
     "campaign-default": (("campaign_default",), campaign_default),
     "campaign-default-brief": (("campaign_default", "campaign_still"), campaign_default_brief),
     "campaign-still": (("campaign_still",), campaign_default),
+    "campaign-heldout": (("campaign_heldout",), campaign_default),
     "campaign-families": (("campaign",), campaign_families),
     "campaign-sweep": (("sweep",), campaign_sweep),
     "arm-change": (
