@@ -769,9 +769,9 @@ def _caused(summary: dict) -> str:
     )
 
 
-def campaign_default_brief(summary: dict, other: dict) -> str:
-    """One sentence for the README: the default method's own campaign, and `other` (another
-    method's) when it ran the same scenarios."""
+def campaign_default_brief(summary: dict, other: dict, heldout: dict | None = None) -> str:
+    """One sentence for the README: the default method's own campaign, `other` (another
+    method's) when it ran the same scenarios, and the default on a held-out seed."""
     method = _method_of(summary)
     a = summary["methods"][method]["all"]
     same = (other["campaign"]["seed"], other["campaign"]["n_per_method"]) == (
@@ -779,6 +779,9 @@ def campaign_default_brief(summary: dict, other: dict) -> str:
         summary["campaign"]["n_per_method"],
     )
     also = f"; `{_method_of(other)}` on the same scenarios: {_caused(other)}" if same else ""
+    if heldout is not None and _method_of(heldout) == method:
+        c = heldout["campaign"]
+        also += f"; on seed {c['seed']}'s {c['n_per_method']}, held out: {_caused(heldout)}"
     return (
         f"`{method}` alone over {a['n']} scenarios of seed {summary['campaign']['seed']}: "
         f"{_caused(summary)}{also}; "
@@ -821,7 +824,10 @@ BLOCKS: dict[str, tuple[tuple[str, ...], Callable[..., str]]] = {
     "bench-levers": (("levers",), bench_levers),
     "bench-availability": (("availability", "availability_realtime"), bench_availability),
     "campaign-default": (("campaign_default",), campaign_default),
-    "campaign-default-brief": (("campaign_default", "campaign_still"), campaign_default_brief),
+    "campaign-default-brief": (
+        ("campaign_default", "campaign_still", "campaign_heldout"),
+        campaign_default_brief,
+    ),
     "campaign-still": (("campaign_still",), campaign_default),
     "campaign-heldout": (("campaign_heldout",), campaign_default),
     "campaign-families": (("campaign",), campaign_families),
