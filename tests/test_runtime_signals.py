@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.cell_client import process_running
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # A loop that spends most of its time inside `stop.wait`, holding the event's own lock: a Python
@@ -154,19 +156,15 @@ import os, time
 from services.runtime.lifecycle import PARENT_ENV, stop_on_signals
 stop = stop_on_signals(1.0)
 print("ready", PARENT_ENV in os.environ, flush=True)
-while not stop.wait(0.01):
-    pass
+while not stop.wait(0.1):
+    print("tick", flush=True)
 print("stopped cleanly", flush=True)
 """
 
 
 def _gone(pid: int) -> bool:
     """The process has exited (reaped, or a zombie no one has reaped yet)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return True
-    return state in ("Z", "X")
+    return not process_running(pid)
 
 
 def _wait_for(test, timeout_s: float) -> float:
@@ -192,7 +190,8 @@ def test_a_process_whose_parent_is_killed_outright_stops_itself_cleanly(tmp_path
         _wait_for(lambda: "ready" in log.read_text(), 30.0)
         # the variable is its own, not handed on to what it starts
         assert log.read_text().startswith("ready False"), log.read_text()
-        time.sleep(1.0)  # with its parent there it runs on
+        # with its parent there it runs on: ten ticks, five of the watch's polls
+        _wait_for(lambda: log.read_text().count("tick") >= 10, 30.0)
         assert not _gone(child), log.read_text()
         parent.kill()
         parent.wait()

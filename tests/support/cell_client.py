@@ -34,7 +34,7 @@ REPO = Path(__file__).resolve().parents[2]
 T = TypeVar("T")
 
 
-def _running(pid: int) -> bool:
+def process_running(pid: int) -> bool:
     """True if `pid` exists and is not a zombie."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -136,10 +136,10 @@ class CellProcess:
 
     def running(self) -> bool:
         """The launcher and every service it started are still running."""
-        return self.proc.poll() is None and all(_running(p) for p in self.services)
+        return self.proc.poll() is None and all(process_running(p) for p in self.services)
 
     def services_running(self) -> list[int]:
-        return [p for p in getattr(self, "services", []) if _running(p)]
+        return [p for p in getattr(self, "services", []) if process_running(p)]
 
     def stop(self, timeout_s: float = 60.0) -> int:
         """SIGINT the launcher and wait for it; kill it and its services after `timeout_s`."""
